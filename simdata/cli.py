@@ -1,0 +1,64 @@
+"""The ``simdata`` console script: one subcommand per job, each a thin wrapper over a function."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+log = logging.getLogger("simdata")
+
+
+def _statics(args) -> int:
+    from tqdm import tqdm
+
+    from .materials import MaterialError, load_materials
+    from .params import GEOMETRY
+    from .statics import calibrate
+    from .statics_study import StudyConfig, n_items, write_study
+
+    materials = str(args.materials) if args.materials else None
+    try:
+        load_materials(materials, GEOMETRY.natural_length)  # validate the tables before any work
+        config = StudyConfig.quick(materials_dir=materials) if args.quick else StudyConfig(materials_dir=materials)
+    except (MaterialError, ValueError) as exc:
+        print(f"simdata statics: error: {exc}", file=sys.stderr)
+        return 2
+    if args.calibrate:
+        mu, worst = calibrate(load_materials(materials, GEOMETRY.natural_length))
+        print(json.dumps({"bend_mu": round(mu, 4), "worst_deviation": round(worst, 4)}))
+        return 0
+    with tqdm(total=n_items(config), desc="statics", unit="solve", disable=args.no_progress) as bar:
+        doc = write_study(args.out, config, progress=bar.update)
+    for r in doc["pressure_sweep"]:
+        if r["model"] == "calibrated" and abs(r["pressure_mpa"] - config.pressure_mpa) < 1e-9:
+            print(f"calibrated pattern {r['pattern']} at {r['pressure_mpa']:.2f} MPa: "
+                  f"axial {r['axial_ratio']:.3f}, radial {r['radial_ratio']:.3f}")
+    print(f"rubber fit order {doc['rubber_fit_order']}; wrote {Path(args.out) / 'statics.json'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="simdata", description="Soft tensegrity robot simulation and data.")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("statics", help="the paper's static study (Figs. 8-12)")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--materials", type=Path, help="folder with rubber_thread.csv and muscle.csv")
+    p.add_argument("--quick", action="store_true", help="coarse grids (smoke test)")
+    p.add_argument("--calibrate", action="store_true", help="refit the bend friction to the paper and print it")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_statics)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

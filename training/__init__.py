@@ -1,0 +1,1 @@
+"""Training and evaluation scripts for ``recog``; not built yet (issue 5)."""
