@@ -271,21 +271,29 @@ class MuscleLaw:
     rmax: np.ndarray
     source: str = ""
 
-    def params(self, pressure: float) -> tuple[float, float]:
-        """(g_max, r_max) at a pressure in Pa, linear in the table; error outside it."""
-        if not (self.pressure[0] - 1e-9 <= pressure <= self.pressure[-1] + 1e-9):
-            raise ValueError(f"pressure {pressure / MPA:.3f} MPa outside the muscle table "
-                             f"({self.pressure[0] / MPA:.2f}-{self.pressure[-1] / MPA:.2f} MPa)")
-        return float(np.interp(pressure, self.pressure, self.gmax)), float(np.interp(pressure, self.pressure, self.rmax))
+    def params(self, pressure):
+        """(g_max, r_max) at pressure(s) in Pa, linear in the table; error outside it.
 
-    def force(self, length, rest_length: float, pressure: float) -> np.ndarray:
-        """Pull g(l) of Eq. 10, N, for route length(s) l (m) and unpressurised length l0 (m)."""
+        Scalars in give floats out; an array of pressures gives two arrays of its shape.
+        """
+        p = np.asarray(pressure, dtype=float)
+        if np.any(p < self.pressure[0] - 1e-9) or np.any(p > self.pressure[-1] + 1e-9):
+            bad = float(p.flat[np.argmax(np.abs(p - np.clip(p, self.pressure[0], self.pressure[-1])))])
+            raise ValueError(f"pressure {bad / MPA:.3f} MPa outside the muscle table "
+                             f"({self.pressure[0] / MPA:.2f}-{self.pressure[-1] / MPA:.2f} MPa)")
+        g, r = np.interp(p, self.pressure, self.gmax), np.interp(p, self.pressure, self.rmax)
+        return (float(g), float(r)) if p.ndim == 0 else (g, r)
+
+    def force(self, length, rest_length: float, pressure) -> np.ndarray:
+        """Pull g(l) of Eq. 10, N, for route length(s) l (m) and unpressurised length l0 (m).
+
+        ``pressure`` (Pa) is a scalar or broadcasts against ``length`` (one pressure per muscle).
+        """
         gmax, rmax = self.params(pressure)
         l = np.asarray(length, dtype=float)
-        if gmax <= 0 or rmax <= 0:
-            return np.zeros_like(l)
-        g = (1.0 - (rest_length - l) / (rmax * rest_length)) * gmax
-        return np.maximum(g, 0.0)  # slack below the fully contracted length
+        rsafe = np.maximum(rmax, 1e-9)
+        g = (1.0 - (rest_length - l) / (rsafe * rest_length)) * gmax
+        return np.where((np.asarray(gmax) > 0) & (np.asarray(rmax) > 0), np.maximum(g, 0.0), 0.0)
 
     def energy(self, length, rest_length: float, pressure: float) -> np.ndarray:
         """G(l) = integral of g from the fully contracted length, J (zero while slack)."""

@@ -1,0 +1,351 @@
+"""The MuJoCo model of the N-unit soft tensegrity robot, built in code with ``mujoco.MjSpec``.
+
+Modelling decisions (see ``docs/robot.md`` for the why):
+
+* Every strut is a free body: a capsule (radius 3 mm, L = 130 mm between node centres) with a
+  sphere at each end for the tip component (Fig. 10a).  The robot's 397 g (paper, without tubes)
+  is spread evenly over the 6N struts, 60 % in the rod and 20 % in each tip.
+* Threads (24 per unit) and muscles (12 per unit: Pattern 1 and 2, 6 each) are spatial tendons
+  between strut-end sites; a muscle runs Y -> Z -> X -> Y -> Z, so its length is 2L plus its
+  triangle's two threads, exactly as in the static model.
+* Forces come from the same material laws as the static model (``simdata.materials``), applied
+  each step by a ``motor`` actuator per tendon whose control is set between ``mj_step1`` and
+  ``mj_step2`` (positions are current, so the law is realised exactly; see :class:`Robot`).  The
+  bend friction of the chosen variant scales the muscle tension (``params.Friction``).
+* Pressure per valve set (unit, pattern) follows its valve command with a first-order lag.
+* Units are joined as in Fig. 14: the top triangle of unit k and the bottom triangle of unit k+1
+  coincide at rest and each pair of coincident nodes is pinned by a ``connect`` equality (a pin
+  joint: no rotation is locked).
+* Robot geoms collide with the world (contype 2, conaffinity 1) but not with each other.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import mujoco
+import numpy as np
+
+from . import t6
+from .frames import rest_shape
+from .materials import Materials, load_materials
+from .params import GEOMETRY, SUPPLY, Friction, UnitGeometry, friction_variant
+
+log = logging.getLogger(__name__)
+
+# Paper frame (unit axis z) -> world (robot axis x): the cyclic permutation (x, y, z) -> (z, x, y).
+AXIS_TO_WORLD = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+TOP = tuple(t6.NODE_INDEX[f"{x}2^2"] for x in t6.LETTERS)
+BOTTOM = tuple(t6.NODE_INDEX[f"{x}1^1"] for x in t6.LETTERS)
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotConfig:
+    """Everything the builder needs; validated on construction.
+
+    Attributes
+    ----------
+    n_units : int
+    variant : str
+        Static-model variant for the muscle bend friction: ``calibrated`` or ``frictionless``.
+    total_mass : float
+        kg, struts and tips of all units (paper: 0.397 kg).
+    tip_radius : float
+        Radius of the tip-component sphere at each node, m.
+    bumper_nodes : tuple of str
+        Nodes of each unit that carry an anti-slip bumper (their own friction).
+    bumper_radius, bumper_friction, strut_friction : float
+    thread_damping, muscle_damping : float
+        Tendon damping, N s/m (rubber and muscle viscosity; keeps the chain from ringing).
+    pressure_tau : float
+        First-order time constant from valve to muscle pressure, s.
+    supply_pressure : float
+        Pa.
+    timestep : float
+        s.
+    gravity : bool
+    contact_solref, contact_solimp, joint_solref, joint_solimp : tuple of float
+    """
+
+    n_units: int = 5
+    variant: str = "calibrated"
+    total_mass: float = 0.397
+    tip_radius: float = 0.006
+    bumper_nodes: tuple = ("A1^2", "B2^1")
+    bumper_radius: float = 0.008
+    bumper_friction: float = 1.2
+    strut_friction: float = 0.3
+    thread_damping: float = 0.8
+    muscle_damping: float = 0.2
+    pressure_tau: float = 0.25
+    supply_pressure: float = SUPPLY.pressure
+    timestep: float = 0.001
+    gravity: bool = True
+    contact_solref: tuple = (0.005, 1.0)
+    contact_solimp: tuple = (0.9, 0.95, 0.001, 0.5, 2.0)
+    joint_solref: tuple = (0.002, 1.0)
+    joint_solimp: tuple = (0.99, 0.999, 0.001, 0.5, 2.0)
+
+    def __post_init__(self):
+        friction_variant(self.variant)
+        if not 1 <= self.n_units <= 20:
+            raise ValueError(f"n_units must be 1-20, got {self.n_units}")
+        for name in self.bumper_nodes:
+            if name not in t6.NODE_INDEX:
+                raise ValueError(f"unknown bumper node {name!r}; nodes are {', '.join(t6.NODE_NAMES)}")
+        for field in ("total_mass", "tip_radius", "pressure_tau", "timestep", "supply_pressure"):
+            if not getattr(self, field) > 0:
+                raise ValueError(f"{field} must be positive")
+
+    @property
+    def friction(self) -> Friction:
+        return friction_variant(self.variant)
+
+
+def rest_nodes_world(n_units: int, geometry: UnitGeometry = GEOMETRY, origin=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Rest node positions of the whole robot, ``(n_units, 12, 3) float``, m, robot axis +x.
+
+    Unit k is unit 0 turned by k*180 deg about its axis and moved k*h along it, so that its bottom
+    triangle coincides with unit k-1's top triangle.  Unit 0 is the tail (smallest x).
+    """
+    L = geometry.strut_length
+    q = t6.rest_reduced(L)
+    X = t6.nodes_from_reduced(q, L)
+    centre = X.mean(axis=0)
+    h = q[3]
+    flip = np.diag([-1.0, -1.0, 1.0])
+    out = []
+    for k in range(n_units):
+        Xk = (X - centre) @ (flip.T if k % 2 else np.eye(3)) + np.array([0, 0, k * h])
+        out.append(Xk @ AXIS_TO_WORLD.T + np.asarray(origin))
+    return np.array(out)
+
+
+@dataclasses.dataclass
+class RobotIndex:
+    """Names and ids that tie the compiled model back to the topology.
+
+    Attributes
+    ----------
+    strut_bodies : (n, 6) int
+    node_sites : (n, 12) int
+    thread_tendons : (n, 24) int
+    muscle_tendons : (n, 2, 6) int
+        [unit, pattern-1, muscle].
+    thread_actuators : (n, 24) int
+    muscle_actuators : (n, 2, 6) int
+    robot_geoms : (m,) int
+    bumper_geoms : (n, k) int
+    node_of_geom : dict[int, tuple[int, int]]
+        Tip/bumper geom id -> (unit, node).
+    """
+
+    strut_bodies: np.ndarray
+    node_sites: np.ndarray
+    thread_tendons: np.ndarray
+    muscle_tendons: np.ndarray
+    thread_actuators: np.ndarray
+    muscle_actuators: np.ndarray
+    robot_geoms: np.ndarray
+    bumper_geoms: np.ndarray
+    node_of_geom: dict
+
+
+def _name(unit: int, what: str) -> str:
+    return f"u{unit}_{what.replace('^', '')}"
+
+
+def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), rotation=None,
+              geometry: UnitGeometry = GEOMETRY, muscle_rest_length: float | None = None) -> None:
+    """Add the robot's bodies, tendons, actuators and joints to ``spec``.
+
+    Parameters
+    ----------
+    origin : (3,) float
+        Where the rest robot's frame is placed; ``rotation`` (3, 3) turns its +x axis (default none).
+    """
+    R = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
+    nodes = rest_nodes_world(config.n_units, geometry) @ R.T + np.asarray(origin)
+    L = geometry.strut_length
+    n_struts = 6 * config.n_units
+    m_strut = config.total_mass / n_struts
+    for k in range(config.n_units):
+        for s, (a, b) in enumerate(t6.STRUTS):
+            pa, pb = nodes[k, a], nodes[k, b]
+            mid = 0.5 * (pa + pb)
+            body = spec.worldbody.add_body(name=_name(k, f"strut{t6.STRUT_NAMES[s]}"), pos=mid)
+            body.add_freejoint()
+            half = 0.5 * (pb - pa)
+            body.add_geom(name=_name(k, f"rod{t6.STRUT_NAMES[s]}"), type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                          fromto=np.concatenate([-half, half]), size=[geometry.strut_radius, 0, 0],
+                          mass=0.6 * m_strut, contype=2, conaffinity=1, condim=3,
+                          friction=[config.strut_friction, 0.005, 0.0001],
+                          solref=config.contact_solref, solimp=config.contact_solimp, rgba=[0.9, 0.9, 0.85, 1])
+            for node, rel in ((a, -half), (b, half)):
+                name = t6.NODE_NAMES[node]
+                body.add_site(name=_name(k, name), pos=rel, size=[0.002, 0, 0])
+                bumper = name in config.bumper_nodes
+                body.add_geom(name=_name(k, ("bumper_" if bumper else "tip_") + name), type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                              pos=rel, size=[config.bumper_radius if bumper else config.tip_radius, 0, 0],
+                              mass=0.2 * m_strut, contype=2, conaffinity=1, condim=3,
+                              friction=[config.bumper_friction if bumper else config.strut_friction, 0.005, 0.0001],
+                              solref=config.contact_solref, solimp=config.contact_solimp,
+                              rgba=[0.1, 0.1, 0.1, 1] if bumper else [0.3, 0.5, 0.9, 1])
+        for j, (a, b) in enumerate(t6.THREADS):
+            ten = spec.add_tendon(name=_name(k, f"thread{j}"), damping=[config.thread_damping, 0, 0],
+                                  rgba=[0.8, 0.3, 0.1, 1], width=0.001)
+            ten.wrap_site(_name(k, t6.NODE_NAMES[a]))
+            ten.wrap_site(_name(k, t6.NODE_NAMES[b]))
+            spec.add_actuator(name=_name(k, f"thread{j}"), target=_name(k, f"thread{j}"),
+                              trntype=mujoco.mjtTrn.mjTRN_TENDON)
+        for pattern in (1, 2):
+            for m, tri in enumerate(t6.PATTERNS[pattern]):
+                tname = _name(k, f"muscle{pattern}_{m}")
+                ten = spec.add_tendon(name=tname, damping=[config.muscle_damping, 0, 0],
+                                      rgba=[0.2, 0.7, 0.2, 1] if pattern == 1 else [0.6, 0.2, 0.7, 1], width=0.0015)
+                for node in tri.route:
+                    ten.wrap_site(_name(k, t6.NODE_NAMES[node]))
+                spec.add_actuator(name=tname, target=tname, trntype=mujoco.mjtTrn.mjTRN_TENDON)
+    for k in range(config.n_units - 1):
+        for top, bottom in zip(TOP, BOTTOM):
+            assert np.allclose(nodes[k, top], nodes[k + 1, bottom], atol=1e-9)
+            spec.add_equality(type=mujoco.mjtEq.mjEQ_CONNECT, objtype=mujoco.mjtObj.mjOBJ_SITE,
+                              name1=_name(k, t6.NODE_NAMES[top]), name2=_name(k + 1, t6.NODE_NAMES[bottom]),
+                              solref=config.joint_solref, solimp=config.joint_solimp)
+
+
+def configure_options(spec: mujoco.MjSpec, config: RobotConfig) -> None:
+    """Integrator and solver settings measured to work for this robot (shared/notes/mujoco.md)."""
+    spec.option.timestep = config.timestep
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
+    spec.option.gravity = [0, 0, -9.81] if config.gravity else [0, 0, 0]
+
+
+def index_model(model: mujoco.MjModel, n_units: int, bumper_nodes=()) -> RobotIndex:
+    """Look up the ids of the robot's elements in a compiled model."""
+    def ids(obj, names):
+        return np.array([mujoco.mj_name2id(model, obj, n) for n in names], dtype=np.int64)
+
+    o = mujoco.mjtObj
+    strut = np.array([ids(o.mjOBJ_BODY, [_name(k, f"strut{s}") for s in t6.STRUT_NAMES]) for k in range(n_units)])
+    sites = np.array([ids(o.mjOBJ_SITE, [_name(k, n) for n in t6.NODE_NAMES]) for k in range(n_units)])
+    thr = [[_name(k, f"thread{j}") for j in range(24)] for k in range(n_units)]
+    mus = [[[_name(k, f"muscle{p}_{m}") for m in range(6)] for p in (1, 2)] for k in range(n_units)]
+    node_of_geom, bumpers, geoms = {}, [], []
+    for k in range(n_units):
+        row = []
+        for n, name in enumerate(t6.NODE_NAMES):
+            for prefix in ("tip_", "bumper_"):
+                g = mujoco.mj_name2id(model, o.mjOBJ_GEOM, _name(k, prefix + name))
+                if g >= 0:
+                    node_of_geom[g] = (k, n)
+                    geoms.append(g)
+                    if prefix == "bumper_":
+                        row.append(g)
+        bumpers.append(row)
+        geoms += [mujoco.mj_name2id(model, o.mjOBJ_GEOM, _name(k, f"rod{s}")) for s in t6.STRUT_NAMES]
+    return RobotIndex(
+        strut_bodies=strut, node_sites=sites,
+        thread_tendons=np.array([ids(o.mjOBJ_TENDON, r) for r in thr]),
+        muscle_tendons=np.array([[ids(o.mjOBJ_TENDON, p) for p in u] for u in mus]),
+        thread_actuators=np.array([ids(o.mjOBJ_ACTUATOR, r) for r in thr]),
+        muscle_actuators=np.array([[ids(o.mjOBJ_ACTUATOR, p) for p in u] for u in mus]),
+        robot_geoms=np.array(sorted(geoms)), bumper_geoms=np.array(bumpers, dtype=np.int64), node_of_geom=node_of_geom)
+
+
+class Robot:
+    """A compiled robot model with its force laws and pneumatic state.
+
+    The thread and muscle tensions are set as actuator controls between ``mj_step1`` (which
+    computes the current tendon lengths) and ``mj_step2`` (which integrates), so they follow the
+    material laws exactly at every step.  Valve commands are ``(n_units, 2)`` in {0, 1}: column 0
+    is Pattern 1 (grip: axial contraction, radial expansion), column 1 Pattern 2 (extend).
+
+    Parameters
+    ----------
+    model, data : mujoco.MjModel, mujoco.MjData
+    config : RobotConfig
+    materials : Materials, optional
+        Defaults to the shipped tables at the configured natural length.
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, config: RobotConfig,
+                 materials: Materials | None = None, geometry: UnitGeometry = GEOMETRY):
+        self.model, self.data, self.config = model, data, config
+        mats = materials or load_materials(None, geometry.natural_length)
+        self.rubber = mats.rubber.with_natural_length(geometry.natural_length)
+        self.muscle = mats.muscle
+        self.idx = index_model(model, config.n_units, config.bumper_nodes)
+        X0 = t6.nodes_from_reduced(t6.rest_reduced(geometry.strut_length), geometry.strut_length)
+        self.muscle_rest_length = geometry.muscle_slack_factor * float(t6.muscle_route_lengths(X0, 1)[0])
+        self.capstan = config.friction.capstan_factor
+        self.valves = np.zeros((config.n_units, 2))
+        self.pressure = np.zeros((config.n_units, 2))
+        self._alpha = 1.0 - np.exp(-model.opt.timestep / config.pressure_tau)
+        self._thr_t, self._thr_a = self.idx.thread_tendons.ravel(), self.idx.thread_actuators.ravel()
+        self._mus_t, self._mus_a = self.idx.muscle_tendons.ravel(), self.idx.muscle_actuators.ravel()
+
+    def set_valves(self, valves) -> None:
+        """Valve commands, ``(n_units, 2)`` of 0/1 (or fractions of the supply pressure)."""
+        v = np.asarray(valves, dtype=float)
+        if v.shape != self.valves.shape:
+            raise ValueError(f"valves must have shape {self.valves.shape}, got {v.shape}")
+        self.valves = np.clip(v, 0.0, 1.0)
+
+    def thread_tensions(self) -> np.ndarray:
+        """Current thread tensions from the rubber law, ``(n_units, 24) float``, N."""
+        return self.rubber.force(self.data.ten_length[self._thr_t]).reshape(self.config.n_units, 24)
+
+    def muscle_tensions(self) -> np.ndarray:
+        """Current muscle tensions (Eq. 10 x capstan factor), ``(n_units, 2, 6) float``, N."""
+        lm = self.data.ten_length[self._mus_t].reshape(self.config.n_units, 2, 6)
+        return self.capstan * self.muscle.force(lm, self.muscle_rest_length, self.pressure[:, :, None])
+
+    def apply_forces(self) -> None:
+        """Set actuator controls from the laws at the current tendon lengths (after ``mj_step1``)."""
+        d = self.data
+        d.ctrl[self._thr_a] = -self.thread_tensions().ravel()
+        d.ctrl[self._mus_a] = -self.muscle_tensions().ravel()
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` time steps: pressure lag, force laws, integration."""
+        m, d = self.model, self.data
+        target = self.valves * self.config.supply_pressure
+        for _ in range(n):
+            self.pressure += self._alpha * (target - self.pressure)
+            mujoco.mj_step1(m, d)
+            self.apply_forces()
+            mujoco.mj_step2(m, d)
+
+    def node_positions(self) -> np.ndarray:
+        """World positions of all nodes, ``(n_units, 12, 3) float``, m."""
+        return self.data.site_xpos[self.idx.node_sites]
+
+
+def build_spec(config: RobotConfig = RobotConfig(), world=None, origin=None, rotation=None) -> mujoco.MjSpec:
+    """A spec with the robot (and, optionally, a world from ``simdata.worlds``)."""
+    spec = mujoco.MjSpec()
+    configure_options(spec, config)
+    spec.visual.global_.offwidth = 1280
+    spec.visual.global_.offheight = 720
+    if world is not None:
+        world.add_to_spec(spec)
+    add_robot(spec, config, origin=(0, 0, 0) if origin is None else origin, rotation=rotation)
+    return spec
+
+
+def make_robot(config: RobotConfig = RobotConfig(), world=None, origin=None, rotation=None,
+               materials: Materials | None = None) -> Robot:
+    """Build, compile and wrap the robot in one call."""
+    spec = build_spec(config, world, origin, rotation)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    return Robot(model, data, config, materials)
+
+
+__all__ = ["RobotConfig", "Robot", "RobotIndex", "add_robot", "build_spec", "make_robot", "rest_nodes_world",
+           "index_model", "configure_options", "rest_shape"]

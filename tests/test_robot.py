@@ -1,0 +1,83 @@
+"""The MuJoCo robot: the static model's laws, equilibria and rest state, joints, no warnings."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from simdata import frames, robot as R, statics as S, t6
+from simdata.materials import load_materials
+from simdata.params import GEOMETRY, MPA, friction_variant
+
+
+def warnings(data):
+    return {mujoco.mjtWarning(i).name: int(w.number) for i, w in enumerate(data.warning) if w.number}
+
+
+def test_rest_thread_lengths_and_topology():
+    rb = R.make_robot(R.RobotConfig(n_units=1, gravity=False))
+    rb.step(300)
+    lengths = rb.data.ten_length[rb.idx.thread_tendons[0]]
+    assert np.max(np.abs(lengths - GEOMETRY.rest_thread_length)) < 0.5e-3
+    np.testing.assert_allclose(t6.strut_lengths(rb.node_positions()[0]), GEOMETRY.strut_length, atol=1e-9)
+    # muscle tendon length = 2L + the two threads of its triangle, as in the static model
+    X = rb.node_positions()[0]
+    np.testing.assert_allclose(rb.data.ten_length[rb.idx.muscle_tendons[0, 0]], t6.muscle_route_lengths(X, 1), atol=1e-9)
+
+
+def test_forces_equal_material_laws():
+    rb = R.make_robot(R.RobotConfig(n_units=1, gravity=False))
+    rb.set_valves([[1, 0]])
+    rb.step(400)
+    mats = load_materials()
+    lt = rb.data.ten_length[rb.idx.thread_tendons[0]]
+    # actuator_force is what MuJoCo applied along each tendon in the last step
+    applied = -rb.data.actuator_force[rb.idx.thread_actuators[0]]
+    mujoco.mj_step1(rb.model, rb.data)
+    law = mats.rubber.with_natural_length(GEOMETRY.natural_length).force(rb.data.ten_length[rb.idx.thread_tendons[0]])
+    rb.apply_forces()
+    np.testing.assert_allclose(-rb.data.ctrl[rb.idx.thread_actuators[0]], law, atol=1e-12)
+    assert np.max(np.abs(applied - mats.rubber.with_natural_length(0.05).force(lt))) < 0.01 * mats.rubber.max_load
+    lm = rb.data.ten_length[rb.idx.muscle_tendons[0, 0]]
+    expect = friction_variant("calibrated").capstan_factor * mats.muscle.force(lm, rb.muscle_rest_length, rb.pressure[0, 0])
+    np.testing.assert_allclose(-rb.data.ctrl[rb.idx.muscle_actuators[0, 0]], expect, rtol=1e-12)
+
+
+@pytest.mark.parametrize("variant", ["calibrated", "frictionless"])
+@pytest.mark.parametrize("pattern", [1, 2])
+def test_single_unit_settles_to_static_model(pattern, variant):
+    rb = R.make_robot(R.RobotConfig(n_units=1, gravity=False, variant=variant))
+    valves = np.zeros((1, 2))
+    valves[0, pattern - 1] = 1
+    rb.set_valves(valves)
+    rb.step(3000)
+    assert not warnings(rb.data)
+    shape = frames.to_unit_frame(rb.node_positions()[0])
+    ax, rad = S.plate_lengths(shape)
+    ax0, rad0 = S.plate_lengths(frames.rest_shape())
+    eq = S.deformation_at(load_materials(), friction_variant(variant), pattern, 0.4 * MPA)
+    if eq.terminated_by_contact:
+        pytest.skip("static branch ends at the 15 mm stop; MuJoCo has no strut-strut contact to stop it")
+    assert ax / ax0 == pytest.approx(eq.axial_ratio, abs=0.03)
+    assert rad / rad0 == pytest.approx(eq.radial_ratio, abs=0.03)
+
+
+def test_five_unit_robot_steps_and_joints_hold():
+    rb = R.make_robot(R.RobotConfig(gravity=False))
+    assert rb.model.nbody == 1 + 30 and rb.model.ntendon == 5 * 36 and rb.model.neq == 12
+    valves = np.zeros((5, 2))
+    valves[::2, 0] = 1
+    valves[1::2, 1] = 1
+    rb.set_valves(valves)
+    rb.step(1000)
+    assert not warnings(rb.data)
+    X = rb.node_positions()
+    gaps = [np.linalg.norm(X[k, top] - X[k + 1, bot]) for k in range(4) for top, bot in zip(R.TOP, R.BOTTOM)]
+    assert max(gaps) < 0.5e-3
+    assert np.all(np.isfinite(rb.data.qpos))
+
+
+def test_bad_config_is_rejected():
+    with pytest.raises(ValueError, match="unknown bumper node"):
+        R.RobotConfig(bumper_nodes=("Z9^9",))
+    with pytest.raises(ValueError, match="unknown model variant"):
+        R.RobotConfig(variant="sticky")
