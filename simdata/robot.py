@@ -332,7 +332,10 @@ def build_spec(config: RobotConfig = RobotConfig(), world=None, origin=None, rot
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 720
     if world is not None:
-        world.add_to_spec(spec)
+        # MuJoCo combines friction by the max of the pair: walls get the low (strut) value so the
+        # bumpers' own friction decides the grip; solref/solimp are averaged, so match the robot's.
+        world.add_to_spec(spec, friction=(config.strut_friction, 0.005, 0.0001),
+                          solref=config.contact_solref, solimp=config.contact_solimp[:3])
     add_robot(spec, config, origin=(0, 0, 0) if origin is None else origin, rotation=rotation)
     return spec
 
