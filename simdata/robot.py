@@ -157,7 +157,7 @@ def _name(unit: int, what: str) -> str:
 
 
 def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), rotation=None,
-              geometry: UnitGeometry = GEOMETRY, muscle_rest_length: float | None = None) -> None:
+              geometry: UnitGeometry = GEOMETRY) -> None:
     """Add the robot's bodies, tendons, actuators and joints to ``spec``.
 
     Parameters
@@ -279,8 +279,7 @@ class Robot:
         self.rubber = mats.rubber.with_natural_length(geometry.natural_length)
         self.muscle = mats.muscle
         self.idx = index_model(model, config.n_units, config.bumper_nodes)
-        X0 = t6.nodes_from_reduced(t6.rest_reduced(geometry.strut_length), geometry.strut_length)
-        self.muscle_rest_length = geometry.muscle_slack_factor * float(t6.muscle_route_lengths(X0, 1)[0])
+        self.muscle_rest_length = t6.muscle_rest_length(geometry.strut_length, geometry.muscle_slack_factor)
         self.capstan = config.friction.capstan_factor
         self.valves = np.zeros((config.n_units, 2))
         self.pressure = np.zeros((config.n_units, 2))

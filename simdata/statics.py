@@ -73,8 +73,7 @@ class UnitModel:
     @property
     def muscle_rest_length(self) -> float:
         """Unpressurised muscle length: 1.1 x the encircled route length of the regular T6."""
-        X0 = t6.nodes_from_reduced(t6.rest_reduced(self.L), self.L)
-        return self.geometry.muscle_slack_factor * float(t6.muscle_route_lengths(X0, 1)[0])
+        return t6.muscle_rest_length(self.L, self.geometry.muscle_slack_factor)
 
     def nodes(self, q) -> np.ndarray:
         """(12, 3) float node positions for reduced coordinates q."""

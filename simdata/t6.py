@@ -282,3 +282,12 @@ def rest_reduced(strut_length: float) -> np.ndarray:
     """
     return np.array([strut_length * np.sqrt(6.0) / 4.0, np.arccos(1.0 / np.sqrt(3.0)), 0.0,
                      strut_length * np.sqrt(3.0) / 2.0])
+
+
+def muscle_rest_length(strut_length: float, slack_factor: float) -> float:
+    """Unpressurised muscle length: ``slack_factor`` x the encircled route length of the regular T6, m.
+
+    The route (2L plus two rest threads) is the same for both patterns.
+    """
+    X0 = nodes_from_reduced(rest_reduced(strut_length), strut_length)
+    return slack_factor * float(muscle_route_lengths(X0, 1)[0])
