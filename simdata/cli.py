@@ -21,13 +21,13 @@ def _statics(args) -> int:
 
     materials = str(args.materials) if args.materials else None
     try:
-        load_materials(materials, GEOMETRY.natural_length)  # validate the tables before any work
+        mats = load_materials(materials, GEOMETRY.natural_length)  # validate the tables before any work
         config = StudyConfig.quick(materials_dir=materials) if args.quick else StudyConfig(materials_dir=materials)
     except (MaterialError, ValueError) as exc:
         print(f"simdata statics: error: {exc}", file=sys.stderr)
         return 2
     if args.calibrate:
-        mu, worst = calibrate(load_materials(materials, GEOMETRY.natural_length))
+        mu, worst = calibrate(mats)
         print(json.dumps({"bend_mu": round(mu, 4), "worst_deviation": round(worst, 4)}))
         return 0
     with tqdm(total=n_items(config), desc="statics", unit="solve", disable=args.no_progress) as bar:

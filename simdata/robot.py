@@ -28,7 +28,6 @@ import mujoco
 import numpy as np
 
 from . import t6
-from .frames import rest_shape
 from .materials import Materials, load_materials
 from .params import GEOMETRY, SUPPLY, Friction, UnitGeometry, friction_variant
 
@@ -209,7 +208,8 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
                 spec.add_actuator(name=tname, target=tname, trntype=mujoco.mjtTrn.mjTRN_TENDON)
     for k in range(config.n_units - 1):
         for top, bottom in zip(TOP, BOTTOM):
-            assert np.allclose(nodes[k, top], nodes[k + 1, bottom], atol=1e-9)
+            if not np.allclose(nodes[k, top], nodes[k + 1, bottom], atol=1e-9):
+                raise RuntimeError(f"units {k} and {k + 1} do not meet at their joint nodes")
             spec.add_equality(type=mujoco.mjtEq.mjEQ_CONNECT, objtype=mujoco.mjtObj.mjOBJ_SITE,
                               name1=_name(k, t6.NODE_NAMES[top]), name2=_name(k + 1, t6.NODE_NAMES[bottom]),
                               solref=config.joint_solref, solimp=config.joint_solimp)
@@ -224,7 +224,7 @@ def configure_options(spec: mujoco.MjSpec, config: RobotConfig) -> None:
     spec.option.gravity = [0, 0, -9.81] if config.gravity else [0, 0, 0]
 
 
-def index_model(model: mujoco.MjModel, n_units: int, bumper_nodes=()) -> RobotIndex:
+def index_model(model: mujoco.MjModel, n_units: int) -> RobotIndex:
     """Look up the ids of the robot's elements in a compiled model."""
     def ids(obj, names):
         return np.array([mujoco.mj_name2id(model, obj, n) for n in names], dtype=np.int64)
@@ -278,7 +278,7 @@ class Robot:
         mats = materials or load_materials(None, geometry.natural_length)
         self.rubber = mats.rubber.with_natural_length(geometry.natural_length)
         self.muscle = mats.muscle
-        self.idx = index_model(model, config.n_units, config.bumper_nodes)
+        self.idx = index_model(model, config.n_units)
         self.muscle_rest_length = t6.muscle_rest_length(geometry.strut_length, geometry.muscle_slack_factor)
         self.capstan = config.friction.capstan_factor
         self.valves = np.zeros((config.n_units, 2))
@@ -350,4 +350,4 @@ def make_robot(config: RobotConfig = RobotConfig(), world=None, origin=None, rot
 
 
 __all__ = ["RobotConfig", "Robot", "RobotIndex", "add_robot", "build_spec", "make_robot", "rest_nodes_world",
-           "index_model", "configure_options", "rest_shape"]
+           "index_model", "configure_options"]

@@ -64,7 +64,7 @@ class StudyConfig:
         return cls(natural_lengths_mm=(40.0, 50.0, 60.0), pressures_mpa=(0.0, 0.1, 0.2, 0.3, 0.4), **kw)
 
 
-def _row(model: str, pattern: int, eq, solver: Solver) -> dict:
+def _row(model: str, pattern: int, eq) -> dict:
     return {
         "model": model, "pattern": pattern,
         "axial_ratio": eq.axial_ratio, "radial_ratio": eq.radial_ratio,
@@ -106,14 +106,14 @@ def run_study(config: StudyConfig = StudyConfig(), progress: Callable[[int], Non
                 geom = dataclasses.replace(GEOMETRY, natural_length=nl * MM)
                 solver = Solver(UnitModel(base, friction, pattern, geom))
                 eq = solver.sweep(np.linspace(0.0, p_end, 9))[-1]
-                doc["natural_length_sweep"].append({**_row(model, pattern, eq, solver), "natural_length_mm": nl,
+                doc["natural_length_sweep"].append({**_row(model, pattern, eq), "natural_length_mm": nl,
                                                     "pressure_mpa": config.pressure_mpa})
                 tick(1)
             solver = Solver(UnitModel(base, friction, pattern, GEOMETRY))
             branch = solver.sweep(np.asarray(config.pressures_mpa) * MPA)
             stop = next((e.pressure for e in branch if e.terminated_by_contact), None)
             for eq in branch:
-                doc["pressure_sweep"].append({**_row(model, pattern, eq, solver), "pressure_mpa": eq.pressure / MPA,
+                doc["pressure_sweep"].append({**_row(model, pattern, eq), "pressure_mpa": eq.pressure / MPA,
                                               "natural_length_mm": GEOMETRY.natural_length / MM,
                                               "contact_stop_pressure_mpa": None if stop is None else stop / MPA})
             shapes[(model, pattern)] = [(e.pressure, e.nodes) for e in branch]
