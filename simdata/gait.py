@@ -27,7 +27,7 @@ class TravellingWave:
     period : float
         ΔT, s.
     delay : float
-        Δt, s (0 <= delay < period).
+        Δt, s (0 <= delay <= (n_units - 2) * period).
     reverse : bool
         Run the wave from the last unit to the first (moves the robot toward -x instead of +x).
     """
@@ -42,8 +42,9 @@ class TravellingWave:
             raise ValueError("a travelling wave needs at least 2 units")
         if not self.period > 0:
             raise ValueError(f"period (ΔT) must be positive, got {self.period}")
-        if not 0 <= self.delay < self.period:
-            raise ValueError(f"delay (Δt) must be in [0, ΔT), got {self.delay}")
+        if not 0 <= self.delay <= (self.n_units - 2) * self.period:
+            raise ValueError(f"delay (Δt) must be in [0, {(self.n_units - 2) * self.period:g}] s "
+                             f"(at least two units must grip), got {self.delay}")
 
     @property
     def cycle(self) -> float:
@@ -51,13 +52,15 @@ class TravellingWave:
         return self.n_units * self.period
 
     def __call__(self, t: float) -> np.ndarray:
-        k = int(np.floor(t / self.period))
+        # unit at wave position j extends during [j ΔT, (j + 1) ΔT) of every cycle, plus Δt after
+        # (Δt >= ΔT keeps several units extended at once, as the paper's ΔT = 0.2 s, Δt = 0.4 s run)
         order = np.arange(self.n_units)[::-1] if self.reverse else np.arange(self.n_units)
-        ext = order[k % self.n_units]
+        u = t - np.arange(self.n_units) * self.period
+        extend = (u >= 0) & (np.mod(u, self.cycle) < self.period + self.delay)
         v = np.zeros((self.n_units, 2))
-        v[:, 0] = 1.0
-        v[ext] = (0.0, 1.0)
-        if k > 0 and t - k * self.period < self.delay:
-            prev = order[(k - 1) % self.n_units]
-            v[prev] = (0.0, 1.0)
+        v[order, 0] = ~extend
+        v[order, 1] = extend
         return v
+
+    def to_dict(self) -> dict:
+        return {"type": "travelling_wave", **dataclasses.asdict(self)}

@@ -188,6 +188,28 @@ class RubberLaw:
         e = e + fm * beyond + 0.5 * km * beyond**2
         return np.where(s > 1.0, e, 0.0) * self.natural_length
 
+    def native_cubic(self, n: int = 400) -> tuple[np.ndarray, float]:
+        """The law as MuJoCo's native tendon spring: a cubic in the extension, fitted on the table.
+
+        MuJoCo's polynomial tendon stiffness (at most cubic) with a ``springlength="0 l0"``
+        deadband gives f = k1 dx + k2 dx^2 + k3 dx^3 for dx = l - l0 > 0 and nothing while slack,
+        all inside ``mj_step``.  The cubic is a least-squares fit of this law over the measured
+        range (stretch 1 to ``max_stretch``); beyond it the two differ (cubic vs linear).
+
+        Returns
+        -------
+        coef : (3,) float
+            k1 (N/m), k2 (N/m^2), k3 (N/m^3).
+        max_error : float
+            Largest |cubic - law| on the measured range, as a fraction of ``max_load``.
+        """
+        s = np.linspace(1.0, self.max_stretch, n)
+        dx = (s - 1.0) * self.natural_length
+        f = self.load_of_stretch(s)
+        A = np.stack([dx, dx**2, dx**3], axis=1)
+        coef = np.linalg.lstsq(A, f, rcond=None)[0]
+        return coef, float(np.max(np.abs(A @ coef - f)) / self.max_load)
+
     def stiffness(self, length) -> np.ndarray:
         """df/dl, N/m (zero while slack)."""
         s = np.asarray(length, dtype=float) / self.natural_length

@@ -35,6 +35,7 @@ log = logging.getLogger(__name__)
 
 # Paper frame (unit axis z) -> world (robot axis x): the cyclic permutation (x, y, z) -> (z, x, y).
 AXIS_TO_WORLD = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+MAX_MUSCLE_FORCE = 100.0  # N; only a clamp (Eq. 10 at 0.5 MPa is < 10 N over the working range)
 TOP = tuple(t6.NODE_INDEX[f"{x}2^2"] for x in t6.LETTERS)
 BOTTOM = tuple(t6.NODE_INDEX[f"{x}1^1"] for x in t6.LETTERS)
 
@@ -63,6 +64,8 @@ class RobotConfig:
         Pa.
     timestep : float
         s.
+    control_dt : float
+        Period of the pressure/muscle-gain update, s (a multiple of ``timestep``).
     gravity : bool
     contact_solref, contact_solimp, joint_solref, joint_solimp : tuple of float
     """
@@ -79,11 +82,12 @@ class RobotConfig:
     muscle_damping: float = 0.2
     pressure_tau: float = 0.25
     supply_pressure: float = SUPPLY.pressure
-    timestep: float = 0.001
+    timestep: float = 0.002
+    control_dt: float = 0.005
     gravity: bool = True
     contact_solref: tuple = (0.005, 1.0)
     contact_solimp: tuple = (0.9, 0.95, 0.001, 0.5, 2.0)
-    joint_solref: tuple = (0.002, 1.0)
+    joint_solref: tuple = (0.004, 1.0)
     joint_solimp: tuple = (0.99, 0.999, 0.001, 0.5, 2.0)
 
     def __post_init__(self):
@@ -93,7 +97,7 @@ class RobotConfig:
         for name in self.bumper_nodes:
             if name not in t6.NODE_INDEX:
                 raise ValueError(f"unknown bumper node {name!r}; nodes are {', '.join(t6.NODE_NAMES)}")
-        for field in ("total_mass", "tip_radius", "pressure_tau", "timestep", "supply_pressure"):
+        for field in ("total_mass", "tip_radius", "pressure_tau", "timestep", "control_dt", "supply_pressure"):
             if not getattr(self, field) > 0:
                 raise ValueError(f"{field} must be positive")
 
@@ -132,7 +136,6 @@ class RobotIndex:
     thread_tendons : (n, 24) int
     muscle_tendons : (n, 2, 6) int
         [unit, pattern-1, muscle].
-    thread_actuators : (n, 24) int
     muscle_actuators : (n, 2, 6) int
     robot_geoms : (m,) int
     bumper_geoms : (n, k) int
@@ -144,7 +147,6 @@ class RobotIndex:
     node_sites: np.ndarray
     thread_tendons: np.ndarray
     muscle_tendons: np.ndarray
-    thread_actuators: np.ndarray
     muscle_actuators: np.ndarray
     robot_geoms: np.ndarray
     bumper_geoms: np.ndarray
@@ -156,14 +158,20 @@ def _name(unit: int, what: str) -> str:
 
 
 def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), rotation=None,
-              geometry: UnitGeometry = GEOMETRY) -> None:
+              geometry: UnitGeometry = GEOMETRY, materials: Materials | None = None) -> None:
     """Add the robot's bodies, tendons, actuators and joints to ``spec``.
 
     Parameters
     ----------
     origin : (3,) float
         Where the rest robot's frame is placed; ``rotation`` (3, 3) turns its +x axis (default none).
+    materials : Materials, optional
+        Laws for the thread springs (default: the shipped tables).
     """
+    rubber = _rubber(materials, geometry)
+    thread_coef, err = rubber.native_cubic()
+    if err > 0.01:
+        log.warning("native thread spring deviates from the rubber law by %.1f %% of its largest load", 100 * err)
     R = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
     nodes = rest_nodes_world(config.n_units, geometry) @ R.T + np.asarray(origin)
     L = geometry.strut_length
@@ -192,12 +200,12 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
                               solref=config.contact_solref, solimp=config.contact_solimp,
                               rgba=[0.1, 0.1, 0.1, 1] if bumper else [0.3, 0.5, 0.9, 1])
         for j, (a, b) in enumerate(t6.THREADS):
+            # the rubber law as a native deadband spring: tension-only, computed inside mj_step
             ten = spec.add_tendon(name=_name(k, f"thread{j}"), damping=[config.thread_damping, 0, 0],
+                                  stiffness=list(thread_coef), springlength=[0.0, rubber.natural_length],
                                   rgba=[0.8, 0.3, 0.1, 1], width=0.001)
             ten.wrap_site(_name(k, t6.NODE_NAMES[a]))
             ten.wrap_site(_name(k, t6.NODE_NAMES[b]))
-            spec.add_actuator(name=_name(k, f"thread{j}"), target=_name(k, f"thread{j}"),
-                              trntype=mujoco.mjtTrn.mjTRN_TENDON)
         for pattern in (1, 2):
             for m, tri in enumerate(t6.PATTERNS[pattern]):
                 tname = _name(k, f"muscle{pattern}_{m}")
@@ -205,7 +213,12 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
                                       rgba=[0.2, 0.7, 0.2, 1] if pattern == 1 else [0.6, 0.2, 0.7, 1], width=0.0015)
                 for node in tri.route:
                     ten.wrap_site(_name(k, t6.NODE_NAMES[node]))
-                spec.add_actuator(name=tname, target=tname, trntype=mujoco.mjtTrn.mjTRN_TENDON)
+                # Eq. 10 is affine in the route length: force = gainprm[0] + gainprm[1] * l at ctrl 1;
+                # Robot sets gainprm from the current pressure; forcerange keeps it pull-only.
+                spec.add_actuator(name=tname, target=tname, trntype=mujoco.mjtTrn.mjTRN_TENDON,
+                                  gaintype=mujoco.mjtGain.mjGAIN_AFFINE, gainprm=[0.0] * 10,
+                                  biastype=mujoco.mjtBias.mjBIAS_NONE,
+                                  forcelimited=mujoco.mjtLimited.mjLIMITED_TRUE, forcerange=[-MAX_MUSCLE_FORCE, 0.0])
     for k in range(config.n_units - 1):
         for top, bottom in zip(TOP, BOTTOM):
             if not np.allclose(nodes[k, top], nodes[k + 1, bottom], atol=1e-9):
@@ -251,7 +264,6 @@ def index_model(model: mujoco.MjModel, n_units: int) -> RobotIndex:
         strut_bodies=strut, node_sites=sites,
         thread_tendons=np.array([ids(o.mjOBJ_TENDON, r) for r in thr]),
         muscle_tendons=np.array([[ids(o.mjOBJ_TENDON, p) for p in u] for u in mus]),
-        thread_actuators=np.array([ids(o.mjOBJ_ACTUATOR, r) for r in thr]),
         muscle_actuators=np.array([[ids(o.mjOBJ_ACTUATOR, p) for p in u] for u in mus]),
         robot_geoms=np.array(sorted(geoms)), bumper_geoms=np.array(bumpers, dtype=np.int64), node_of_geom=node_of_geom)
 
@@ -259,10 +271,15 @@ def index_model(model: mujoco.MjModel, n_units: int) -> RobotIndex:
 class Robot:
     """A compiled robot model with its force laws and pneumatic state.
 
-    The thread and muscle tensions are set as actuator controls between ``mj_step1`` (which
-    computes the current tendon lengths) and ``mj_step2`` (which integrates), so they follow the
-    material laws exactly at every step.  Valve commands are ``(n_units, 2)`` in {0, 1}: column 0
-    is Pattern 1 (grip: axial contraction, radial expansion), column 1 Pattern 2 (extend).
+    Thread forces are MuJoCo's native deadband springs (the rubber law's cubic fit, see
+    :meth:`simdata.materials.RubberLaw.native_cubic`), so they are exact at every step.  Muscle
+    forces follow Eq. 10, which is affine in the route length: every control period
+    (``config.control_dt``) the pressure of each valve set is advanced by the exact solution of
+    the first-order lag, and each muscle actuator's affine gain is set to Eq. 10 at that period's
+    mean pressure.  ``mj_step`` then runs the period's steps in C with no Python in between.
+
+    Valve commands are ``(n_units, 2)`` in [0, 1]: column 0 is Pattern 1 (grip: axial
+    contraction, radial expansion), column 1 Pattern 2 (extend).
 
     Parameters
     ----------
@@ -275,17 +292,19 @@ class Robot:
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, config: RobotConfig,
                  materials: Materials | None = None, geometry: UnitGeometry = GEOMETRY):
         self.model, self.data, self.config = model, data, config
-        mats = materials or load_materials(None, geometry.natural_length)
-        self.rubber = mats.rubber.with_natural_length(geometry.natural_length)
-        self.muscle = mats.muscle
+        self.rubber = _rubber(materials, geometry)
+        self.muscle = (materials or load_materials(None, geometry.natural_length)).muscle
+        self.thread_coef = self.rubber.native_cubic()[0]
         self.idx = index_model(model, config.n_units)
         self.muscle_rest_length = t6.muscle_rest_length(geometry.strut_length, geometry.muscle_slack_factor)
         self.capstan = config.friction.capstan_factor
         self.valves = np.zeros((config.n_units, 2))
         self.pressure = np.zeros((config.n_units, 2))
-        self._alpha = 1.0 - np.exp(-model.opt.timestep / config.pressure_tau)
-        self._thr_t, self._thr_a = self.idx.thread_tendons.ravel(), self.idx.thread_actuators.ravel()
+        self._substeps = max(1, int(round(config.control_dt / model.opt.timestep)))
+        self._thr_t = self.idx.thread_tendons.ravel()
         self._mus_t, self._mus_a = self.idx.muscle_tendons.ravel(), self.idx.muscle_actuators.ravel()
+        data.ctrl[self._mus_a] = 1.0
+        self._set_muscle_gains(self.pressure)
 
     def set_valves(self, valves) -> None:
         """Valve commands, ``(n_units, 2)`` of 0/1 (or fractions of the supply pressure)."""
@@ -295,36 +314,52 @@ class Robot:
         self.valves = np.clip(v, 0.0, 1.0)
 
     def thread_tensions(self) -> np.ndarray:
-        """Current thread tensions from the rubber law, ``(n_units, 24) float``, N."""
-        return self.rubber.force(self.data.ten_length[self._thr_t]).reshape(self.config.n_units, 24)
+        """Thread tensions MuJoCo applies now (native spring, no damping), ``(n_units, 24) float``, N."""
+        dx = np.maximum(self.data.ten_length[self._thr_t] - self.rubber.natural_length, 0.0)
+        k1, k2, k3 = self.thread_coef
+        return (dx * (k1 + dx * (k2 + dx * k3))).reshape(self.config.n_units, 24)
 
     def muscle_tensions(self) -> np.ndarray:
-        """Current muscle tensions (Eq. 10 x capstan factor), ``(n_units, 2, 6) float``, N."""
-        lm = self.data.ten_length[self._mus_t].reshape(self.config.n_units, 2, 6)
-        return self.capstan * self.muscle.force(lm, self.muscle_rest_length, self.pressure[:, :, None])
+        """Muscle tensions MuJoCo applies now (Eq. 10 x capstan factor), ``(n_units, 2, 6) float``, N."""
+        return -self.data.actuator_force[self._mus_a].reshape(self.config.n_units, 2, 6)
 
-    def apply_forces(self) -> None:
-        """Set actuator controls from the laws at the current tendon lengths (after ``mj_step1``)."""
-        d = self.data
-        d.ctrl[self._thr_a] = -self.thread_tensions().ravel()
-        d.ctrl[self._mus_a] = -self.muscle_tensions().ravel()
+    def _set_muscle_gains(self, pressure: np.ndarray) -> None:
+        """Eq. 10 at ``pressure`` (n, 2) as each muscle's affine gain: g = gmax (1 - (l0 - l) / (rmax l0))."""
+        gmax, rmax = self.muscle.params(pressure)
+        on = (gmax > 0) & (rmax > 0)
+        r = np.where(on, rmax, 1.0)
+        g = np.where(on, self.capstan * gmax, 0.0)
+        prm = self.model.actuator_gainprm
+        prm[self._mus_a, 0] = -np.repeat((g * (1.0 - 1.0 / r)).ravel(), 6)
+        prm[self._mus_a, 1] = -np.repeat((g / (r * self.muscle_rest_length)).ravel(), 6)
 
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` time steps: pressure lag, force laws, integration."""
-        m, d = self.model, self.data
+        """Advance ``n`` time steps: pressure lag and muscle gains per control period, then ``mj_step``."""
+        m, d, tau = self.model, self.data, self.config.pressure_tau
         target = self.valves * self.config.supply_pressure
-        for _ in range(n):
-            self.pressure += self._alpha * (target - self.pressure)
-            mujoco.mj_step1(m, d)
-            self.apply_forces()
-            mujoco.mj_step2(m, d)
+        while n > 0:
+            k = min(n, self._substeps)
+            dt = k * m.opt.timestep
+            decay = np.exp(-dt / tau)
+            gap = self.pressure - target
+            # mean of the exponential over the period, then its end value
+            self._set_muscle_gains(target + gap * (tau / dt) * (1.0 - decay))
+            self.pressure = target + gap * decay
+            mujoco.mj_step(m, d, nstep=k)
+            n -= k
 
     def node_positions(self) -> np.ndarray:
         """World positions of all nodes, ``(n_units, 12, 3) float``, m."""
         return self.data.site_xpos[self.idx.node_sites]
 
 
-def build_spec(config: RobotConfig = RobotConfig(), world=None, origin=None, rotation=None) -> mujoco.MjSpec:
+def _rubber(materials: Materials | None, geometry: UnitGeometry):
+    mats = materials or load_materials(None, geometry.natural_length)
+    return mats.rubber.with_natural_length(geometry.natural_length)
+
+
+def build_spec(config: RobotConfig = RobotConfig(), world=None, origin=None, rotation=None,
+               materials: Materials | None = None) -> mujoco.MjSpec:
     """A spec with the robot (and, optionally, a world from ``simdata.worlds``)."""
     spec = mujoco.MjSpec()
     configure_options(spec, config)
@@ -335,14 +370,14 @@ def build_spec(config: RobotConfig = RobotConfig(), world=None, origin=None, rot
         # bumpers' own friction decides the grip; solref/solimp are averaged, so match the robot's.
         world.add_to_spec(spec, friction=(config.strut_friction, 0.005, 0.0001),
                           solref=config.contact_solref, solimp=config.contact_solimp[:3])
-    add_robot(spec, config, origin=(0, 0, 0) if origin is None else origin, rotation=rotation)
+    add_robot(spec, config, origin=(0, 0, 0) if origin is None else origin, rotation=rotation, materials=materials)
     return spec
 
 
 def make_robot(config: RobotConfig = RobotConfig(), world=None, origin=None, rotation=None,
                materials: Materials | None = None) -> Robot:
     """Build, compile and wrap the robot in one call."""
-    spec = build_spec(config, world, origin, rotation)
+    spec = build_spec(config, world, origin, rotation, materials)
     model = spec.compile()
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)

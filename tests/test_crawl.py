@@ -13,8 +13,11 @@ def test_gait_schedule_fig15():
     assert v[0].tolist() == [0, 1] and all(v[k].tolist() == [1, 0] for k in range(1, 5))
     assert g(1.1)[0].tolist() == [0, 1] and g(1.1)[1].tolist() == [0, 1]  # re-grip delayed by Δt
     assert g(1.3)[0].tolist() == [1, 0]
-    with pytest.raises(ValueError):
-        gait.TravellingWave(5, period=0.2, delay=0.4)
+    fast = gait.TravellingWave(5, period=0.2, delay=0.4)  # the paper's ΔT 0.2 s, Δt 0.4 s: 3 units extended
+    assert fast(0.45)[:, 1].tolist() == [1, 1, 1, 0, 0]
+    assert gait.TravellingWave(5, 1.0, 0.2, reverse=True)(0.5)[4].tolist() == [0, 1]
+    with pytest.raises(ValueError, match="at least two units must grip"):
+        gait.TravellingWave(5, period=0.2, delay=0.8)
 
 
 def test_short_crawl_between_200mm_walls_moves_forward():

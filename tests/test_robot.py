@@ -24,22 +24,44 @@ def test_rest_thread_lengths_and_topology():
     np.testing.assert_allclose(rb.data.ten_length[rb.idx.muscle_tendons[0, 0]], t6.muscle_route_lengths(X, 1), atol=1e-9)
 
 
+def _site_force_to_qfrc(model, data, site_a, site_b, tension):
+    """Generalised force of a tension pulling sites a and b together."""
+    u = data.site_xpos[site_b] - data.site_xpos[site_a]
+    u /= np.linalg.norm(u)
+    out = np.zeros(model.nv)
+    for site, sign in ((site_a, 1.0), (site_b, -1.0)):
+        jac = np.zeros((3, model.nv))
+        mujoco.mj_jacSite(model, data, jac, None, site)
+        out += sign * tension * jac.T @ u
+    return out
+
+
 def test_forces_equal_material_laws():
+    """What MuJoCo applies (qfrc_spring, actuator_force) equals the static model's laws."""
     rb = R.make_robot(R.RobotConfig(n_units=1, gravity=False))
-    rb.set_valves([[1, 0]])
+    rb.set_valves([[0, 1]])
     rb.step(400)
     mats = load_materials()
+    rubber = mats.rubber.with_natural_length(GEOMETRY.natural_length)
+    mujoco.mj_forward(rb.model, rb.data)
     lt = rb.data.ten_length[rb.idx.thread_tendons[0]]
-    # actuator_force is what MuJoCo applied along each tendon in the last step
-    applied = -rb.data.actuator_force[rb.idx.thread_actuators[0]]
-    mujoco.mj_step1(rb.model, rb.data)
-    law = mats.rubber.with_natural_length(GEOMETRY.natural_length).force(rb.data.ten_length[rb.idx.thread_tendons[0]])
-    rb.apply_forces()
-    np.testing.assert_allclose(-rb.data.ctrl[rb.idx.thread_actuators[0]], law, atol=1e-12)
-    assert np.max(np.abs(applied - mats.rubber.with_natural_length(0.05).force(lt))) < 0.01 * mats.rubber.max_load
-    lm = rb.data.ten_length[rb.idx.muscle_tendons[0, 0]]
-    expect = friction_variant("calibrated").capstan_factor * mats.muscle.force(lm, rb.muscle_rest_length, rb.pressure[0, 0])
-    np.testing.assert_allclose(-rb.data.ctrl[rb.idx.muscle_actuators[0, 0]], expect, rtol=1e-12)
+    assert np.max(np.abs(rb.thread_tensions()[0] - rubber.force(lt))) < 0.01 * rubber.max_load
+    expect = np.zeros(rb.model.nv)
+    for j, (a, b) in enumerate(t6.THREADS):
+        expect += _site_force_to_qfrc(rb.model, rb.data, rb.idx.node_sites[0, a], rb.idx.node_sites[0, b],
+                                      rb.thread_tensions()[0, j])
+    np.testing.assert_allclose(rb.data.qfrc_spring, expect, atol=1e-9)
+    # over the whole measured range, not just where this unit happens to sit
+    grid = np.linspace(GEOMETRY.natural_length * 0.5, GEOMETRY.natural_length * rubber.max_stretch, 300)
+    dx = np.maximum(grid - rubber.natural_length, 0)
+    k1, k2, k3 = rb.thread_coef
+    assert np.max(np.abs(dx * (k1 + dx * (k2 + dx * k3)) - rubber.force(grid))) < 0.01 * rubber.max_load
+    # muscles: Eq. 10 at the current pressure, times the bend-friction factor
+    lm = rb.data.ten_length[rb.idx.muscle_tendons[0]]
+    law = friction_variant("calibrated").capstan_factor * mats.muscle.force(lm, rb.muscle_rest_length,
+                                                                            rb.pressure[0][:, None])
+    assert rb.pressure[0, 1] > 0.3 * MPA
+    np.testing.assert_allclose(rb.muscle_tensions()[0], law, rtol=0.01, atol=1e-3)
 
 
 @pytest.mark.parametrize("variant", ["calibrated", "frictionless"])
