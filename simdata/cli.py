@@ -40,6 +40,32 @@ def _statics(args) -> int:
     return 0
 
 
+def _locomotion(args) -> int:
+    from tqdm import tqdm
+
+    from .locomotion import SCENARIOS, plan, run_locomotion
+
+    scenarios = tuple(args.scenarios.split(",")) if args.scenarios else SCENARIOS
+    try:
+        runs = plan(args.quick, scenarios)
+    except ValueError as exc:
+        print(f"simdata locomotion: error: {exc}", file=sys.stderr)
+        return 2
+    with tqdm(total=len(runs), desc="locomotion", unit="run", disable=args.no_progress) as bar:
+        doc = run_locomotion(args.out, quick=args.quick, scenarios=scenarios, video=not args.no_video,
+                             progress=lambda name: (bar.set_postfix_str(name), bar.update()))
+    for r in doc["runs"]:
+        if r.get("error"):
+            print(f"{r['name']}: DIVERGED: {r['error']}")
+        else:
+            flags = [k for k in ("stalled", "slipped", "fell", "lost_contact", "passed") if r.get(k)]
+            print(f"{r['name']}: {r['speed_mm_s']:.2f} mm/s, {r['distance_mm']:.0f} mm in {r['simulated_s']:.0f} s"
+                  + (f" [{', '.join(flags)}]" if flags else ""))
+    print("findings: " + json.dumps(doc["findings"]))
+    print(f"wrote {Path(args.out) / 'locomotion.json'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="simdata", description="Soft tensegrity robot simulation and data.")
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
@@ -51,6 +77,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calibrate", action="store_true", help="refit the bend friction to the paper and print it")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_statics)
+    p = sub.add_parser("locomotion", help="the paper's locomotion experiments (Figs. 16-19) in MuJoCo")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--quick", action="store_true", help="a few short runs of each scenario (< 3 min)")
+    p.add_argument("--scenarios", help="comma-separated subset of spacing,bend,vertical,frequency")
+    p.add_argument("--no-video", action="store_true", help="skip the MP4s")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_locomotion)
     return parser
 
 

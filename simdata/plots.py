@@ -87,3 +87,54 @@ def unit_drawings(states, path: Path, title: str = "", n_panels: int = 4) -> Non
     fig.suptitle(title, fontsize=10)
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def locomotion_figures(doc: dict, out: Path) -> list[Path]:
+    """Figs. 17 and 19 analogues plus progress-over-time curves, from ``locomotion.json``."""
+    out = Path(out)
+    written = []
+    runs = [r for r in doc["runs"] if r.get("error") is None]
+    sp = sorted((r["parameters"]["world"]["spacing"] * 1000, r["speed_mm_s"], r["lost_contact"])
+                for r in runs if r["scenario"] == "spacing")
+    if sp:
+        fig, ax = plt.subplots(figsize=(5, 3.6), constrained_layout=True)
+        x = [s[0] for s in sp]
+        ax.plot(x, [s[1] for s in sp], "o-", color="tab:blue")
+        for xi, yi, lost in sp:
+            if lost:
+                ax.annotate("contact lost", (xi, yi), textcoords="offset points", xytext=(-30, 8), fontsize=8)
+        ax.set_xlabel("wall spacing (mm)")
+        ax.set_ylabel("speed (mm/s)")
+        ax.set_title("Fig. 17: speed over wall spacing (ΔT 2.0 s)")
+        ax.grid(alpha=0.3)
+        written.append(out / "fig17_spacing_speed.png")
+        fig.savefig(written[-1], dpi=120)
+        plt.close(fig)
+    fr = [r for r in runs if r["scenario"] == "frequency"]
+    if fr:
+        fig, ax = plt.subplots(figsize=(5, 3.6), constrained_layout=True)
+        for dt in sorted({r["parameters"]["delay_s"] for r in fr}):
+            rows = sorted((r["parameters"]["period_s"], r["speed_mm_s"]) for r in fr if r["parameters"]["delay_s"] == dt)
+            ax.plot([a for a, _ in rows], [b for _, b in rows], "o-", label=f"Δt = {dt:.1f} s")
+        ax.set_xlabel("ΔT (s)")
+        ax.set_ylabel("speed (mm/s)")
+        ax.set_title("Fig. 19: speed over ΔT at 210 mm")
+        ax.legend()
+        ax.grid(alpha=0.3)
+        written.append(out / "fig19_period_speed.png")
+        fig.savefig(written[-1], dpi=120)
+        plt.close(fig)
+    other = [r for r in runs if r["scenario"] in ("bend", "vertical", "spacing")]
+    if other:
+        fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+        for r in other:
+            tr = r["trajectory"]
+            ax.plot(tr["t_s"], tr["progress_mm"], label=r["name"], lw=1)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("progress along the passage (mm)")
+        ax.legend(fontsize=6, ncol=2)
+        ax.grid(alpha=0.3)
+        written.append(out / "progress.png")
+        fig.savefig(written[-1], dpi=120)
+        plt.close(fig)
+    return written

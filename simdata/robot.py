@@ -29,12 +29,16 @@ import numpy as np
 
 from . import t6
 from .materials import Materials, load_materials
+from .render import style_scene
 from .params import GEOMETRY, SUPPLY, Friction, UnitGeometry, friction_variant
 
 log = logging.getLogger(__name__)
 
 # Paper frame (unit axis z) -> world (robot axis x): the cyclic permutation (x, y, z) -> (z, x, y).
 AXIS_TO_WORLD = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+WAIST = tuple(t6.NODE_INDEX[n] for n in ("A1^2", "B1^2", "C1^2", "A2^1", "B2^1", "C2^1"))
+#: Six anti-slip bumpers per unit (all waist nodes), as for the vertical pipe (Sec. IV-B.3).
+VERTICAL_BUMPERS = ("A1^2", "B1^2", "C1^2", "A2^1", "B2^1", "C2^1")
 MAX_MUSCLE_FORCE = 100.0  # N; only a clamp (Eq. 10 at 0.5 MPa is < 10 N over the working range)
 TOP = tuple(t6.NODE_INDEX[f"{x}2^2"] for x in t6.LETTERS)
 BOTTOM = tuple(t6.NODE_INDEX[f"{x}1^1"] for x in t6.LETTERS)
@@ -54,8 +58,15 @@ class RobotConfig:
     tip_radius : float
         Radius of the tip-component sphere at each node, m.
     bumper_nodes : tuple of str
-        Nodes of each unit that carry an anti-slip bumper (their own friction).
-    bumper_radius, bumper_friction, strut_friction : float
+        Nodes of each unit that carry an anti-slip bumper (their own friction).  The default pair
+        (A1^2, A2^1) are diametrically opposite waist nodes: the robot is rolled so that they face
+        the two side walls (Fig. 14); ``VERTICAL_BUMPERS`` gives all six waist nodes (Sec. IV-B.3).
+    bumper_radius, bumper_offset : float
+        The pad is a sphere of this radius whose centre sits ``bumper_offset`` outward (radially,
+        at rest) from its node, so it reaches ``bumper_offset + bumper_radius`` (25 mm) beyond
+        the node: sized so a gripping unit (waist radius 87 mm) touches walls up to about 225 mm
+        apart and an extending one (53 mm) clears 150 mm walls but for a light drag (Figs. 16-17).
+    bumper_friction, strut_friction : float
     thread_damping, muscle_damping : float
         Tendon damping, N s/m (rubber and muscle viscosity; keeps the chain from ringing).
     pressure_tau : float
@@ -74,16 +85,22 @@ class RobotConfig:
     variant: str = "calibrated"
     total_mass: float = 0.397
     tip_radius: float = 0.006
-    bumper_nodes: tuple = ("A1^2", "B2^1")
-    bumper_radius: float = 0.008
+    bumper_nodes: tuple = ("A1^2", "A2^1")
+    bumper_radius: float = 0.010
+    bumper_offset: float = 0.015
     bumper_friction: float = 1.2
     strut_friction: float = 0.3
     thread_damping: float = 0.8
     muscle_damping: float = 0.2
-    pressure_tau: float = 0.25
+    pressure_tau: float = 0.4
     supply_pressure: float = SUPPLY.pressure
     timestep: float = 0.002
     control_dt: float = 0.005
+    impratio: float = 1.0
+    muscle_friction: str = "coulomb"
+    friction_solref: tuple = (0.004, 1.0)
+    friction_solimp: tuple = (0.9999, 0.99999, 0.001, 0.5, 2.0)
+    noslip_iterations: int = 0
     gravity: bool = True
     contact_solref: tuple = (0.005, 1.0)
     contact_solimp: tuple = (0.9, 0.95, 0.001, 0.5, 2.0)
@@ -92,18 +109,29 @@ class RobotConfig:
 
     def __post_init__(self):
         friction_variant(self.variant)
+        if self.muscle_friction not in ("coulomb", "factor"):
+            raise ValueError(f"muscle_friction must be 'coulomb' or 'factor', got {self.muscle_friction!r}")
         if not 1 <= self.n_units <= 20:
             raise ValueError(f"n_units must be 1-20, got {self.n_units}")
         for name in self.bumper_nodes:
             if name not in t6.NODE_INDEX:
                 raise ValueError(f"unknown bumper node {name!r}; nodes are {', '.join(t6.NODE_NAMES)}")
-        for field in ("total_mass", "tip_radius", "pressure_tau", "timestep", "control_dt", "supply_pressure"):
+        for field in ("total_mass", "tip_radius", "bumper_radius", "pressure_tau", "timestep", "control_dt",
+                      "supply_pressure"):
             if not getattr(self, field) > 0:
                 raise ValueError(f"{field} must be positive")
 
     @property
     def friction(self) -> Friction:
         return friction_variant(self.variant)
+
+    @property
+    def roll(self) -> float:
+        """Roll about the robot axis (rad) that turns the first bumper node toward the rest frame's +y."""
+        if not self.bumper_nodes:
+            return 0.0
+        p = rest_nodes_world(1)[0, t6.NODE_INDEX[self.bumper_nodes[0]]]
+        return -float(np.arctan2(p[2], p[1]))
 
 
 def rest_nodes_world(n_units: int, geometry: UnitGeometry = GEOMETRY, origin=(0.0, 0.0, 0.0)) -> np.ndarray:
@@ -173,7 +201,9 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
     if err > 0.01:
         log.warning("native thread spring deviates from the rubber law by %.1f %% of its largest load", 100 * err)
     R = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
-    nodes = rest_nodes_world(config.n_units, geometry) @ R.T + np.asarray(origin)
+    origin = np.asarray(origin, dtype=float)
+    nodes = rest_nodes_world(config.n_units, geometry) @ R.T + origin
+    axis = R[:, 0]
     L = geometry.strut_length
     n_struts = 6 * config.n_units
     m_strut = config.total_mass / n_struts
@@ -193,8 +223,13 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
                 name = t6.NODE_NAMES[node]
                 body.add_site(name=_name(k, name), pos=rel, size=[0.002, 0, 0])
                 bumper = name in config.bumper_nodes
+                pos = rel
+                if bumper:
+                    radial = nodes[k, node] - origin
+                    radial = radial - (radial @ axis) * axis
+                    pos = rel + config.bumper_offset * radial / np.linalg.norm(radial)
                 body.add_geom(name=_name(k, ("bumper_" if bumper else "tip_") + name), type=mujoco.mjtGeom.mjGEOM_SPHERE,
-                              pos=rel, size=[config.bumper_radius if bumper else config.tip_radius, 0, 0],
+                              pos=pos, size=[config.bumper_radius if bumper else config.tip_radius, 0, 0],
                               mass=0.2 * m_strut, contype=2, conaffinity=1, condim=3,
                               friction=[config.bumper_friction if bumper else config.strut_friction, 0.005, 0.0001],
                               solref=config.contact_solref, solimp=config.contact_solimp,
@@ -210,6 +245,7 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
             for m, tri in enumerate(t6.PATTERNS[pattern]):
                 tname = _name(k, f"muscle{pattern}_{m}")
                 ten = spec.add_tendon(name=tname, damping=[config.muscle_damping, 0, 0],
+                                      solref_friction=config.friction_solref, solimp_friction=config.friction_solimp,
                                       rgba=[0.2, 0.7, 0.2, 1] if pattern == 1 else [0.6, 0.2, 0.7, 1], width=0.0015)
                 for node in tri.route:
                     ten.wrap_site(_name(k, t6.NODE_NAMES[node]))
@@ -219,6 +255,7 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
                                   gaintype=mujoco.mjtGain.mjGAIN_AFFINE, gainprm=[0.0] * 10,
                                   biastype=mujoco.mjtBias.mjBIAS_NONE,
                                   forcelimited=mujoco.mjtLimited.mjLIMITED_TRUE, forcerange=[-MAX_MUSCLE_FORCE, 0.0])
+    _add_strut_stops(spec, nodes, geometry)
     for k in range(config.n_units - 1):
         for top, bottom in zip(TOP, BOTTOM):
             if not np.allclose(nodes[k, top], nodes[k + 1, bottom], atol=1e-9):
@@ -228,6 +265,31 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
                               solref=config.joint_solref, solimp=config.joint_solimp)
 
 
+def _add_strut_stops(spec: mujoco.MjSpec, nodes: np.ndarray, geometry: UnitGeometry) -> None:
+    """Strut-strut contact: the static model's 15 mm stop (a tip component touching a strut).
+
+    Each strut gets a massless, invisible capsule of radius ``contact_distance / 2`` that collides
+    only with the other struts' (collision bit 4; walls and the visible geoms use bits 1 and 2).
+    Pairs that already lie closer than that at rest -- struts of neighbouring units that meet at
+    a joint node -- are excluded, as mujoco.md advises.
+    """
+    n_units = nodes.shape[0]
+    r = 0.5 * geometry.contact_distance
+    for k in range(n_units):
+        for s, (a, b) in enumerate(t6.STRUTS):
+            body = spec.body(_name(k, f"strut{t6.STRUT_NAMES[s]}"))
+            half = 0.5 * (nodes[k, b] - nodes[k, a])
+            body.add_geom(name=_name(k, f"stop{t6.STRUT_NAMES[s]}"), type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                          fromto=np.concatenate([-half, half]), size=[r, 0, 0], density=0.0,
+                          contype=4, conaffinity=4, condim=1, group=4, rgba=[0, 0, 0, 0])
+    seg = [(k, s, nodes[k, a], nodes[k, b]) for k in range(n_units) for s, (a, b) in enumerate(t6.STRUTS)]
+    for i, (k1, s1, a1, b1) in enumerate(seg):
+        for k2, s2, a2, b2 in seg[i + 1:]:
+            if k1 != k2 and t6.segment_distance(a1, b1, a2, b2) < 2 * r + 1e-3:
+                spec.add_exclude(bodyname1=_name(k1, f"strut{t6.STRUT_NAMES[s1]}"),
+                                 bodyname2=_name(k2, f"strut{t6.STRUT_NAMES[s2]}"))
+
+
 def configure_options(spec: mujoco.MjSpec, config: RobotConfig) -> None:
     """Integrator and solver settings measured to work for this robot (shared/notes/mujoco.md)."""
     spec.option.timestep = config.timestep
@@ -235,6 +297,8 @@ def configure_options(spec: mujoco.MjSpec, config: RobotConfig) -> None:
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
     spec.option.gravity = [0, 0, -9.81] if config.gravity else [0, 0, 0]
+    spec.option.impratio = config.impratio
+    spec.option.noslip_iterations = config.noslip_iterations
 
 
 def index_model(model: mujoco.MjModel, n_units: int) -> RobotIndex:
@@ -319,19 +383,44 @@ class Robot:
         k1, k2, k3 = self.thread_coef
         return (dx * (k1 + dx * (k2 + dx * k3))).reshape(self.config.n_units, 24)
 
+    @property
+    def pull_scale(self) -> float:
+        """Actuator force / Eq. 10 tension: (c + 1/c) / 2 with Coulomb bend friction, else c."""
+        c = self.capstan
+        return 0.5 * (c + 1.0 / c) if self.config.muscle_friction == "coulomb" else c
+
     def muscle_tensions(self) -> np.ndarray:
-        """Muscle tensions MuJoCo applies now (Eq. 10 x capstan factor), ``(n_units, 2, 6) float``, N."""
-        return -self.data.actuator_force[self._mus_a].reshape(self.config.n_units, 2, 6)
+        """Each muscle's own Eq. 10 pull at its current pressure and length, ``(n_units, 2, 6) float``, N.
+
+        What reaches the structure is this times the bend-friction factor c while the muscle
+        shortens (see :meth:`_set_muscle_gains`).
+        """
+        return -self.data.actuator_force[self._mus_a].reshape(self.config.n_units, 2, 6) / self.pull_scale
 
     def _set_muscle_gains(self, pressure: np.ndarray) -> None:
-        """Eq. 10 at ``pressure`` (n, 2) as each muscle's affine gain: g = gmax (1 - (l0 - l) / (rmax l0))."""
+        """Eq. 10 at ``pressure`` (n, 2) as each muscle's affine gain, and its bend friction.
+
+        With ``config.muscle_friction == "coulomb"`` the bend friction is dry friction along the
+        muscle: the pull is the mean of the capstan limits, T (c + 1/c) / 2, and a tendon
+        ``frictionloss`` of T (1/c - c) / 2 opposes sliding, so the structure feels c T while the
+        muscle shortens (the static model's factor), T / c while it is pulled out, and anything
+        in between while it sticks.  ``"factor"`` applies c T always.
+        """
         gmax, rmax = self.muscle.params(pressure)
         on = (gmax > 0) & (rmax > 0)
         r = np.where(on, rmax, 1.0)
-        g = np.where(on, self.capstan * gmax, 0.0)
+        c = self.capstan
+        coulomb = self.config.muscle_friction == "coulomb"
+        scale = self.pull_scale
+        g = np.where(on, gmax, 0.0)
         prm = self.model.actuator_gainprm
-        prm[self._mus_a, 0] = -np.repeat((g * (1.0 - 1.0 / r)).ravel(), 6)
-        prm[self._mus_a, 1] = -np.repeat((g / (r * self.muscle_rest_length)).ravel(), 6)
+        a0 = np.repeat((g * (1.0 - 1.0 / r)).ravel(), 6)
+        a1 = np.repeat((g / (r * self.muscle_rest_length)).ravel(), 6)
+        prm[self._mus_a, 0] = -scale * a0
+        prm[self._mus_a, 1] = -scale * a1
+        if coulomb:
+            tension = np.maximum(a0 + a1 * self.data.ten_length[self._mus_t], 0.0)
+            self.model.tendon_frictionloss[self._mus_t] = 0.5 * (1.0 / c - c) * tension
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` time steps: pressure lag and muscle gains per control period, then ``mj_step``."""
@@ -365,6 +454,7 @@ def build_spec(config: RobotConfig = RobotConfig(), world=None, origin=None, rot
     configure_options(spec, config)
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 720
+    style_scene(spec)
     if world is not None:
         # MuJoCo combines friction by the max of the pair: walls get the low (strut) value so the
         # bumpers' own friction decides the grip; solref/solimp are averaged, so match the robot's.

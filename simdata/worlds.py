@@ -59,7 +59,8 @@ Conventions
   ``t_j = 2 pi j / m``; frames are rotation minimising (double reflection), tubes are open at
   both ends.  ``vertical`` also has a floor at ``z = 0`` closing the bottom.
 - The robot enters at arc length 0 heading along ``tangents[0]``: +x for all horizontal worlds,
-  +z for ``vertical``.  ``pipe`` and ``cave`` start with a straight horizontal ``lead_in``.
+  +z for ``vertical``.  ``pipe``, ``cave`` and ``channel`` start with a straight horizontal ``lead_in``
+  (default 0.75 m: the robot, 0.72 m long when extended, starts straight inside it).
 - Default tile counts: walls 2 boxes, channel 62 boxes, vertical 1400 prisms, pipe and cave 1876
   prisms (67 x 28).  Measured on 2 CPU cores: build 5 ms, ``add_to_spec`` 30 ms and compile
   ~0.1 s for 1876 prisms; MuJoCo contacts lie within 0.02 mm of :attr:`World.mesh`.
@@ -975,7 +976,7 @@ def make_walls(seed: int = 0, *, spacing: float = 0.21, length: float = 1.5, wal
 
 
 def make_channel(seed: int = 0, *, spacing: float = 0.21, bend_radius: float = 0.55, angle_deg: float = 90.0,
-                 lead_in: float = 0.3, lead_out: float = 0.3, turn: str = "left", wall_height: float = 0.25,
+                 lead_in: float = 0.75, lead_out: float = 0.3, turn: str = "left", wall_height: float = 0.25,
                  axis_height: float | None = None, start_s: float = DEFAULT_START_S,
                  segment_length: float = 0.03) -> World:
     """Curved channel on a floor: straight lead-in along +x, a circular bend, a straight lead-out.
@@ -1095,7 +1096,7 @@ def make_vertical(seed: int = 0, *, diameter: float = 0.21, length: float = 1.5,
 _MAX_TRIES = 100
 
 
-def make_pipe(seed: int = 0, *, length: float = 2.0, lead_in: float = 0.3, start_diameter: float = 0.21,
+def make_pipe(seed: int = 0, *, length: float = 2.0, lead_in: float = 0.75, start_diameter: float = 0.21,
               min_diameter: float = 0.15, max_diameter: float = 0.24, min_bend_radius: float = 0.4,
               max_bend_radius: float = 0.8, vertical: bool = True, vertical_prob: float = 0.35,
               transition: float = 0.25, start_s: float = DEFAULT_START_S, segment_length: float = 0.03,
@@ -1205,7 +1206,7 @@ def make_pipe(seed: int = 0, *, length: float = 2.0, lead_in: float = 0.3, start
     return _assemble_tube("pipe", params, seed, s, pts, tangents, normals, binormals, rings, None)
 
 
-def make_cave(seed: int = 0, *, length: float = 2.0, lead_in: float = 0.3, min_bend_radius: float = 0.4,
+def make_cave(seed: int = 0, *, length: float = 2.0, lead_in: float = 0.75, min_bend_radius: float = 0.4,
               max_slope_deg: float = 12.0, semi_axis_min: float = 0.075, semi_axis_max: float = 0.12,
               roughness: float = 0.003, control_spacing: float = 0.3, start_s: float = DEFAULT_START_S,
               segment_length: float = 0.03, n_around: int = 28) -> World:

@@ -56,12 +56,17 @@ def test_forces_equal_material_laws():
     dx = np.maximum(grid - rubber.natural_length, 0)
     k1, k2, k3 = rb.thread_coef
     assert np.max(np.abs(dx * (k1 + dx * (k2 + dx * k3)) - rubber.force(grid))) < 0.01 * rubber.max_load
-    # muscles: Eq. 10 at the current pressure, times the bend-friction factor
+    # muscles: Eq. 10 at the current pressure; the bend friction is Coulomb along the muscle, so
+    # the structure feels c T while it shortens and T / c while it is pulled out
     lm = rb.data.ten_length[rb.idx.muscle_tendons[0]]
-    law = friction_variant("calibrated").capstan_factor * mats.muscle.force(lm, rb.muscle_rest_length,
-                                                                            rb.pressure[0][:, None])
+    law = mats.muscle.force(lm, rb.muscle_rest_length, rb.pressure[0][:, None])
     assert rb.pressure[0, 1] > 0.3 * MPA
     np.testing.assert_allclose(rb.muscle_tensions()[0], law, rtol=0.01, atol=1e-3)
+    c = friction_variant("calibrated").capstan_factor
+    applied = -rb.data.actuator_force[rb.idx.muscle_actuators[0]]
+    loss = rb.model.tendon_frictionloss[rb.idx.muscle_tendons[0]]
+    np.testing.assert_allclose(applied - loss, c * law, rtol=0.01, atol=1e-3)  # shortening limit
+    np.testing.assert_allclose(applied + loss, law / c, rtol=0.01, atol=1e-3)  # pulled-out limit
 
 
 @pytest.mark.parametrize("variant", ["calibrated", "frictionless"])

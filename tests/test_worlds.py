@@ -254,7 +254,7 @@ def test_fixed_world_geometry():
     np.testing.assert_allclose(np.abs(y), 0.09)
     assert w.mesh.vertices[:, 0].max() == pytest.approx(1.2)
     c = W.make_world("channel")
-    assert c.length == pytest.approx(0.3 + 0.55 * math.pi / 2 + 0.3)
+    assert c.length == pytest.approx(0.75 + 0.55 * math.pi / 2 + 0.3)
     np.testing.assert_allclose(c.tangents[-1], [0.0, 1.0, 0.0], atol=1e-9)
     r = W.make_world("channel", turn="right", angle_deg=45)
     assert r.tangents[-1, 1] < 0

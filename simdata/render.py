@@ -1,0 +1,98 @@
+"""Offscreen MP4 rendering of a running simulation (``mujoco.Renderer`` + imageio-ffmpeg).
+
+Without a display MuJoCo needs ``MUJOCO_GL=egl`` or ``osmesa`` (Debian's libegl1 /
+libosmesa6 with Mesa's software rasteriser); :mod:`simdata` sets ``egl`` when nothing is set and
+there is no display.  A tracking camera follows the robot's centroid; the translucent wall tiles
+(group 3) are shown, the invisible strut-stop capsules (group 4) are not.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+class VideoWriter:
+    """Write frames of a simulation to an MP4.
+
+    Parameters
+    ----------
+    model : mujoco.MjModel
+    path : path-like
+        Output ``.mp4`` (written to a temporary name and moved into place on :meth:`close`).
+    width, height : int
+    fps : float
+        Playback frame rate.
+    distance, azimuth, elevation : float
+        Tracking camera: metres from the robot's centroid, degrees.
+    """
+
+    def __init__(self, model: mujoco.MjModel, path, width: int = 480, height: int = 360, fps: float = 20.0,
+                 distance: float = 1.0, azimuth: float = -120.0, elevation: float = -35.0):
+        import imageio.v2 as imageio
+
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = self.path.with_name(self.path.stem + ".partial.mp4")
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+        self.renderer = mujoco.Renderer(model, height, width)
+        self.camera = mujoco.MjvCamera()
+        self.camera.distance, self.camera.azimuth, self.camera.elevation = distance, azimuth, elevation
+        self.option = mujoco.MjvOption()
+        self.option.geomgroup[3] = 1
+        self.option.geomgroup[4] = 0
+        self.writer = imageio.get_writer(self._tmp, fps=fps, codec="libx264", quality=6,
+                                         macro_block_size=8, ffmpeg_log_level="error")
+        self.n_frames = 0
+
+    def frame(self, data: mujoco.MjData, lookat) -> None:
+        """Render the current state with the camera aimed at ``lookat`` (3,) m."""
+        self.camera.lookat[:] = lookat
+        self.renderer.update_scene(data, camera=self.camera, scene_option=self.option)
+        self.writer.append_data(self.renderer.render())
+        self.n_frames += 1
+
+    def close(self) -> Path:
+        """Finish the file; returns its path."""
+        self.writer.close()
+        self.renderer.close()  # explicit: OSMesa contexts are not freed by the garbage collector
+        os.replace(self._tmp, self.path)
+        return self.path
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.writer.close()
+            self.renderer.close()
+            self._tmp.unlink(missing_ok=True)
+
+
+def style_scene(spec: mujoco.MjSpec) -> None:
+    """Lighting and background for offscreen frames (the worlds define no lights)."""
+    spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
+    spec.visual.headlight.diffuse = [0.65, 0.65, 0.65]
+    spec.visual.headlight.specular = [0.1, 0.1, 0.1]
+    spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX, builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+                     rgb1=[0.85, 0.88, 0.92], rgb2=[0.55, 0.6, 0.7], width=64, height=64)
+
+
+def camera_for(heading: np.ndarray) -> dict:
+    """Camera angles that look at the robot from the side for a travel direction (3,)."""
+    if abs(heading[2]) > 0.7:  # climbing: look from the side, level
+        return {"azimuth": 90.0, "elevation": -5.0, "distance": 1.1}
+    az = float(np.degrees(np.arctan2(heading[1], heading[0])))
+    return {"azimuth": az - 120.0, "elevation": -35.0, "distance": 1.0}
+
+
+__all__ = ["VideoWriter", "style_scene", "camera_for"]

@@ -1,0 +1,224 @@
+"""The soft thread sensor: true thread lengths in, calibrated sensor readings out (one place).
+
+Every one of the 24 rubber threads of each unit doubles as a length sensor (a stretchable
+resistive/capacitive thread read by the controller).  The simulator knows the *true* lengths; a
+learner only ever sees *readings*.  :meth:`SensorModel.apply` turns the former into the latter,
+already calibrated to metres, by applying five effects **in this order** (``docs/sensors.md`` is
+the human-readable version of this docstring):
+
+1. **Slack.**  A thread shorter than its natural length l0 is unstrained: it hangs loose and its
+   signal does not change, so it reads l0 (no information): ``max(length, l0)``.  This is a
+   property of the transducer, not a noise, so it applies at every level, ``clean`` included.
+2. **Rate-independent hysteresis.**  Rubber's loading and unloading curves differ (the thread's
+   own stress-strain loop, ``simdata/data/rubber_thread.csv``, is ~12 % in load), so the reading
+   lags the length depending on the direction of travel.  It is modelled by a play (backlash)
+   operator per thread, of band width ``hysteresis`` x reading: the output stays put until the
+   input has moved more than half the band away from it, then follows at that distance,
+   ``y[k] = clip(y[k-1], x[k] - r[k], x[k] + r[k])`` with ``r[k] = hysteresis * x[k] / 2``.  The
+   first sample initialises the operator at the input (``y[0] = x[0]``).  A ramp up then down
+   therefore draws a loop of width ``hysteresis * reading``.  Default 1.5 %: printed and
+   conductive-rubber strain sensors typically show 1-5 % full-scale hysteresis after
+   pre-conditioning; 1.5 % is the optimistic end, for a characterised, calibrated thread.
+3. **Slow drift.**  Rubber creeps and the electrode contact ages, so the calibration offset wanders:
+   a per-thread gaussian random walk starting at zero on the first sample, with a standard
+   deviation of ``drift_per_minute`` after one minute (per-sample step std
+   ``drift_per_minute * sqrt(dt / 60)``, so it grows as the square root of time).  Default
+   0.5 mm per minute: about 1 % of the natural length, a few times the white noise over an
+   episode of tens of seconds -- large enough that a learner cannot trust absolute offsets
+   forever, small enough that a periodic re-zero (as on the real robot) would remove it.
+4. **White noise.**  Gaussian, independent per thread and per sample, standard deviation ``noise``.
+   Default 0.3 mm: 0.6 % of l0, the order of an amplified resistive stretch sensor sampled at
+   50 Hz without averaging.
+5. **Quantisation.**  The reading is clipped to the sensing range ``[range_min, range_max]`` and, if
+   ``bits > 0``, rounded to the nearest of ``2**bits`` evenly spaced levels over it (level spacing
+   ``(range_max - range_min) / (2**bits - 1)``).  Default 10 bits (the ADC of a small
+   microcontroller; 0.078 mm per level) over 0.05 m to 0.13 m: from l0 (nothing below it can be
+   read, see 1) to the strut length L, which no thread between two nodes of a unit can usefully
+   exceed.  ``bits = 0`` switches rounding off; the clip to the range always applies.
+
+Named levels (:data:`SENSOR_LEVELS`, :func:`sensor_model`):
+
+``clean``
+    No noise, no hysteresis, no drift, no quantisation; slack and the range clip still apply.
+``default``
+    The numbers above.
+``harsh``
+    At least twice every default: 0.6 mm noise, 3 % hysteresis, 1.0 mm/min drift, 8 bits
+    (a level spacing four times coarser).
+
+Determinism: all randomness comes from the ``numpy.random.Generator`` passed to
+:meth:`SensorModel.apply` (drift steps are drawn first, then the white noise), so the same
+generator state always gives identical readings.  SI units throughout (m, s).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+
+import numpy as np
+
+from .params import GEOMETRY, MM
+
+log = logging.getLogger(__name__)
+
+MAX_BITS = 32
+
+
+@dataclasses.dataclass(frozen=True)
+class SensorModel:
+    """Error model of the soft thread length sensor (see the module docstring for each effect).
+
+    Attributes
+    ----------
+    noise : float
+        Standard deviation of the white gaussian noise, m (>= 0).
+    hysteresis : float
+        Play-operator band width as a fraction of the reading (0 <= hysteresis < 1).
+    drift_per_minute : float
+        Standard deviation of the per-thread random-walk drift after 60 s, m (>= 0).
+    bits : int
+        ADC resolution over ``[range_min, range_max]``; 0 switches quantisation off (0..32).
+    range_min, range_max : float
+        Sensing range, m; readings are clipped to it (0 <= range_min < range_max).
+    """
+
+    noise: float = 0.3 * MM
+    hysteresis: float = 0.015
+    drift_per_minute: float = 0.5 * MM
+    bits: int = 10
+    range_min: float = GEOMETRY.natural_length
+    range_max: float = GEOMETRY.strut_length
+
+    def __post_init__(self) -> None:
+        for name in ("noise", "hysteresis", "drift_per_minute", "range_min", "range_max"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise ValueError(f"SensorModel.{name} must be a number, got {value!r}")
+            if not math.isfinite(float(value)):
+                raise ValueError(f"SensorModel.{name} must be finite, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        for name in ("noise", "drift_per_minute", "range_min"):
+            if getattr(self, name) < 0.0:
+                raise ValueError(f"SensorModel.{name} must be >= 0, got {getattr(self, name)!r}")
+        if not 0.0 <= self.hysteresis < 1.0:
+            raise ValueError(f"SensorModel.hysteresis must be a fraction in [0, 1), got {self.hysteresis!r}")
+        if self.range_max <= self.range_min:
+            raise ValueError(f"SensorModel.range_max ({self.range_max!r}) must exceed range_min ({self.range_min!r})")
+        bits = self.bits
+        if isinstance(bits, bool) or not isinstance(bits, (int, np.integer)):
+            if isinstance(bits, (float, np.floating)) and float(bits).is_integer():
+                bits = int(bits)
+            else:
+                raise ValueError(f"SensorModel.bits must be an integer, got {self.bits!r}")
+        if not 0 <= int(bits) <= MAX_BITS:
+            raise ValueError(f"SensorModel.bits must be in 0..{MAX_BITS} (0 = no quantisation), got {self.bits!r}")
+        object.__setattr__(self, "bits", int(bits))
+
+    @property
+    def level_spacing(self) -> float:
+        """Distance between two adjacent quantisation levels, m (0 when ``bits == 0``)."""
+        if self.bits == 0:
+            return 0.0
+        return (self.range_max - self.range_min) / (2**self.bits - 1)
+
+    def apply(self, lengths: np.ndarray, rate: float, rng: np.random.Generator | None,
+              l0: float = GEOMETRY.natural_length) -> np.ndarray:
+        """Sensor readings from true thread lengths.
+
+        Parameters
+        ----------
+        lengths : (T, n_units, 24) float
+            True thread lengths, m, sampled at ``rate``; any shape with time first works, every
+            trailing index being an independent thread.
+        rate : float
+            Sampling rate, Hz (> 0).
+        rng : numpy.random.Generator
+            Source of the drift and noise; may be ``None`` only if the model draws nothing
+            (``noise == drift_per_minute == 0``).
+        l0 : float
+            Natural length of the thread, m: a slack thread reads this.
+
+        Returns
+        -------
+        (T, n_units, 24) float64
+            Readings calibrated to length, m, in ``[range_min, range_max]``.
+        """
+        x = np.asarray(lengths, dtype=np.float64)
+        if x.ndim < 1 or x.shape[0] == 0:
+            raise ValueError(f"lengths must have a non-empty time axis first, got shape {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"lengths contain {int(np.count_nonzero(~np.isfinite(x)))} non-finite values")
+        rate = float(rate)
+        if not (math.isfinite(rate) and rate > 0.0):
+            raise ValueError(f"rate must be a positive number of Hz, got {rate!r}")
+        if not (math.isfinite(float(l0)) and l0 > 0.0):
+            raise ValueError(f"l0 must be a positive length, got {l0!r}")
+        needs_rng = self.noise > 0.0 or self.drift_per_minute > 0.0
+        if needs_rng and not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator (numpy.random.default_rng(seed)), got {type(rng).__name__}")
+
+        # 1. slack: an unstrained thread reads its natural length
+        y = np.maximum(x, float(l0))
+        # 2. play operator (rate-independent hysteresis), band width hysteresis * reading
+        if self.hysteresis > 0.0:
+            half = 0.5 * self.hysteresis
+            out = np.empty_like(y)
+            out[0] = y[0]
+            prev = out[0]
+            for k in range(1, y.shape[0]):
+                r = half * y[k]
+                prev = np.clip(prev, y[k] - r, y[k] + r)
+                out[k] = prev
+            y = out
+        # 3. drift: a random walk starting at zero, std drift_per_minute after 60 s
+        if self.drift_per_minute > 0.0 and y.shape[0] > 1:
+            step = self.drift_per_minute * math.sqrt(1.0 / (rate * 60.0))
+            steps = rng.normal(0.0, step, size=(y.shape[0] - 1,) + y.shape[1:])
+            drift = np.concatenate([np.zeros((1,) + y.shape[1:]), np.cumsum(steps, axis=0)], axis=0)
+            y = y + drift
+        # 4. white noise
+        if self.noise > 0.0:
+            y = y + rng.normal(0.0, self.noise, size=y.shape)
+        # 5. clip to the sensing range, then round to the ADC levels
+        y = np.clip(y, self.range_min, self.range_max)
+        if self.bits > 0:
+            q = self.level_spacing
+            y = self.range_min + np.rint((y - self.range_min) / q) * q
+            y = np.clip(y, self.range_min, self.range_max)  # guard the top level against round-off
+        return y
+
+    def to_dict(self) -> dict:
+        """Plain-JSON form: ``{"noise": ..., "hysteresis": ..., ...}`` (SI units)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SensorModel":
+        """Inverse of :meth:`to_dict`; a ``"level"`` key (as stored in ``info.json``) is ignored."""
+        if not isinstance(d, dict):
+            raise ValueError(f"sensor model must be a dict, got {type(d).__name__}")
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(d) - set(names) - {"level"})
+        if unknown:
+            raise ValueError(f"unknown sensor model field(s) {unknown}; expected {names}")
+        missing = [n for n in names if n not in d]
+        if missing:
+            raise ValueError(f"sensor model lacks field(s) {missing}")
+        return cls(**{n: d[n] for n in names})
+
+
+SENSOR_LEVELS: dict[str, SensorModel] = {
+    "clean": SensorModel(noise=0.0, hysteresis=0.0, drift_per_minute=0.0, bits=0),
+    "default": SensorModel(),
+    "harsh": SensorModel(noise=0.6 * MM, hysteresis=0.03, drift_per_minute=1.0 * MM, bits=8),
+}
+"""The named sensor levels: ``clean`` (slack and range clip only), ``default``, ``harsh`` (>= 2x)."""
+
+
+def sensor_model(name: str) -> SensorModel:
+    """Return the :class:`SensorModel` of a named level (``clean``, ``default`` or ``harsh``)."""
+    try:
+        return SENSOR_LEVELS[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown sensor level {name!r}; expected one of {sorted(SENSOR_LEVELS)}") from None
