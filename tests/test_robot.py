@@ -83,7 +83,8 @@ def test_single_unit_settles_to_static_model(pattern, variant):
     ax0, rad0 = S.plate_lengths(frames.rest_shape())
     eq = S.deformation_at(load_materials(), friction_variant(variant), pattern, 0.4 * MPA)
     if eq.terminated_by_contact:
-        pytest.skip("static branch ends at the 15 mm stop; MuJoCo has no strut-strut contact to stop it")
+        # both stop where two struts come within 15 mm (MuJoCo's strut-stop capsules)
+        assert t6.min_strut_distance(rb.node_positions()[0]) == pytest.approx(GEOMETRY.contact_distance, abs=1e-3)
     assert ax / ax0 == pytest.approx(eq.axial_ratio, abs=0.03)
     assert rad / rad0 == pytest.approx(eq.radial_ratio, abs=0.03)
 

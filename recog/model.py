@@ -1,0 +1,751 @@
+"""Shape-recognition models: configuration, normaliser, the shared-weight LSTM, streaming, checkpoints.
+
+One unit's shape is its 12 node positions in its own unit frame (:func:`simdata.frames.to_unit_frame`),
+``(12, 3)`` m: the rest shape plus the deformation.  Per time step a unit gives its 24 thread
+readings (m; a slack thread reads its natural length, 0.05 m) and its 2 valve commands (Pattern 1
+grip, Pattern 2 extend, in [0, 1]).  The models here map the time series of one unit's inputs to its
+shape with ONE set of weights shared by all units (the units are folded into the batch dimension),
+optionally seeing the valves of the neighbouring units k-1 and k+1.
+
+* :class:`ModelConfig` -- sizes and switches, validated.
+* :class:`Normalizer` -- per-feature mean/std of inputs and targets, stored with the model.
+* :class:`ShapeModel` -- the common base (normalisation in, de-normalisation out, checkpoints).
+* :class:`ShapeLSTM` -- the recurrent model.
+* :class:`ShapeRecognizer` -- the inference wrapper a running robot uses (``step`` / ``predict``).
+* :func:`save_model`, :func:`load_model`, :class:`ModelError` -- the safe checkpoint format
+  (``model.safetensors`` + ``model.json``; nothing pickled, see ``docs/recognition.md``).
+
+All tensors cross the public interfaces in SI metres; normalisation is internal.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import json
+import logging
+import math
+import numbers
+import os
+import pathlib
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import nn
+
+from simdata import frames, t6
+from simdata.params import GEOMETRY
+
+log = logging.getLogger(__name__)
+
+N_READINGS = t6.N_THREADS
+"""Thread readings per unit (24)."""
+N_VALVES = 2
+"""Valve commands per unit: Pattern 1 (grip), Pattern 2 (extend)."""
+N_NODES = t6.N_NODES
+N_OUTPUTS = 3 * N_NODES
+"""Head outputs per unit: 12 nodes x 3 coordinates."""
+
+FORMAT_NAME = "tensegrity-shape-lstm"
+FORMAT_VERSION = 1
+WEIGHTS_FILE = "model.safetensors"
+META_FILE = "model.json"
+
+_NORM_KEYS = ("reading_mean", "reading_std", "valve_mean", "valve_std", "shape_mean", "shape_std")
+_NORM_SHAPES = {
+    "reading_mean": (N_READINGS,), "reading_std": (N_READINGS,),
+    "valve_mean": (N_VALVES,), "valve_std": (N_VALVES,),
+    "shape_mean": (N_NODES, 3), "shape_std": (N_NODES, 3),
+}
+
+
+class ModelError(ValueError):
+    """A checkpoint cannot be read: missing or corrupt file, wrong format or version, or weights that
+    do not match the configuration.  The message is one line naming the file and the problem."""
+
+
+# --------------------------------------------------------------------------------------------- config
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    """Sizes and switches of a shape model (shared by :class:`ShapeLSTM` and the MLP baseline).
+
+    Attributes
+    ----------
+    hidden_size : int
+        LSTM hidden state size (MLP: hidden layer width), >= 1.  Default 64.
+    num_layers : int
+        Stacked LSTM layers (MLP: hidden layers), 1 or 2.
+    neighbour_valves : bool
+        Append the valve commands of units k-1 and k+1 to unit k's inputs (4 more features).  A
+        missing neighbour (the end units) is padded with raw zeros, i.e. "valves closed".
+    dropout : float
+        Dropout probability in [0, 1): between LSTM layers (2 layers only) and before the head.
+    residual : bool
+        Predict the offset from the rest shape (head output 0 gives the rest shape); otherwise
+        predict around the training-set mean shape.
+    strut_length : float
+        L, m: fixes the rest shape used by ``residual`` (default from ``simdata.params.GEOMETRY``).
+    """
+
+    hidden_size: int = 64
+    num_layers: int = 1
+    neighbour_valves: bool = False
+    dropout: float = 0.0
+    residual: bool = True
+    strut_length: float = GEOMETRY.strut_length
+
+    def __post_init__(self) -> None:
+        h = self.hidden_size
+        if isinstance(h, bool) or not isinstance(h, numbers.Integral) or int(h) < 1:
+            raise ValueError(f"ModelConfig.hidden_size must be an integer >= 1, got {h!r}")
+        object.__setattr__(self, "hidden_size", int(h))
+        n = self.num_layers
+        if isinstance(n, bool) or not isinstance(n, numbers.Integral) or int(n) not in (1, 2):
+            raise ValueError(f"ModelConfig.num_layers must be 1 or 2, got {n!r}")
+        object.__setattr__(self, "num_layers", int(n))
+        for name in ("neighbour_valves", "residual"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"ModelConfig.{name} must be a bool, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, bool(getattr(self, name)))
+        for name in ("dropout", "strut_length"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(float(v)):
+                raise ValueError(f"ModelConfig.{name} must be a finite number, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"ModelConfig.dropout must be in [0, 1), got {self.dropout!r}")
+        if self.strut_length <= 0.0:
+            raise ValueError(f"ModelConfig.strut_length must be > 0 m, got {self.strut_length!r}")
+
+    @property
+    def n_inputs(self) -> int:
+        """Input features per unit: 24 readings + 2 valves (+ 4 neighbour valves)."""
+        return N_READINGS + N_VALVES * (3 if self.neighbour_valves else 1)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready dict of the fields."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise ValueError (missing ones take defaults)."""
+        if not isinstance(d, dict):
+            raise ValueError(f"config must be a JSON object, got {type(d).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown config keys {unknown}")
+        return cls(**d)
+
+
+# ----------------------------------------------------------------------------------------- normaliser
+def _arr(value, shape: tuple[int, ...], name: str) -> np.ndarray:
+    a = np.asarray(value, dtype=float)
+    if a.shape != shape:
+        raise ValueError(f"Normalizer.{name} must have shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"Normalizer.{name} must be finite")
+    return a
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Normalizer:
+    """Per-feature mean and standard deviation of the inputs and the targets (SI units).
+
+    Attributes
+    ----------
+    reading_mean, reading_std : (24,) float
+        Thread readings, m.
+    valve_mean, valve_std : (2,) float
+        Valve commands (also used for the neighbour valves).
+    shape_mean, shape_std : (12, 3) float
+        Unit shape (nodes in the unit frame), m.  ``shape_std`` scales the head output.
+    """
+
+    reading_mean: np.ndarray
+    reading_std: np.ndarray
+    valve_mean: np.ndarray
+    valve_std: np.ndarray
+    shape_mean: np.ndarray
+    shape_std: np.ndarray
+
+    def __post_init__(self) -> None:
+        for name in _NORM_KEYS:
+            a = _arr(getattr(self, name), _NORM_SHAPES[name], name)
+            if name.endswith("_std") and np.any(a <= 0.0):
+                raise ValueError(f"Normalizer.{name} must be > 0")
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+
+    @classmethod
+    def fit(cls, readings, valves, shapes, *, min_reading_std: float = 1e-3, min_valve_std: float = 0.05,
+            min_shape_std: float = 1e-4) -> Normalizer:
+        """Statistics over every sample (all leading axes pooled: episodes, time, units).
+
+        Parameters
+        ----------
+        readings : (..., 24) float
+            Thread readings, m.
+        valves : (..., 2) float
+            Valve commands in [0, 1].
+        shapes : (..., 12, 3) float
+            Unit shapes, m.
+        min_reading_std, min_valve_std, min_shape_std : float
+            Floors on the standard deviations (a feature that never varies in the data, e.g. a
+            thread that is always slack, would otherwise be divided by ~0).
+
+        Returns
+        -------
+        Normalizer
+        """
+        r = np.asarray(readings, dtype=float).reshape(-1, N_READINGS)
+        v = np.asarray(valves, dtype=float).reshape(-1, N_VALVES)
+        s = np.asarray(shapes, dtype=float).reshape(-1, N_NODES, 3)
+        if min(len(r), len(v), len(s)) == 0:
+            raise ValueError("Normalizer.fit needs at least one sample")
+        return cls(
+            reading_mean=r.mean(0), reading_std=np.maximum(r.std(0), min_reading_std),
+            valve_mean=v.mean(0), valve_std=np.maximum(v.std(0), min_valve_std),
+            shape_mean=s.mean(0), shape_std=np.maximum(s.std(0), min_shape_std),
+        )
+
+    @classmethod
+    def default(cls, strut_length: float = GEOMETRY.strut_length) -> Normalizer:
+        """Data-free defaults: readings around the rest thread length (std 10 mm), valves 0.5 +- 0.5,
+        shapes around the rest shape (std 5 mm)."""
+        rest = frames.rest_shape(strut_length)
+        return cls(
+            reading_mean=np.full(N_READINGS, strut_length * math.sqrt(6.0) / 4.0),
+            reading_std=np.full(N_READINGS, 0.01),
+            valve_mean=np.full(N_VALVES, 0.5), valve_std=np.full(N_VALVES, 0.5),
+            shape_mean=rest, shape_std=np.full((N_NODES, 3), 0.005),
+        )
+
+    def allclose(self, other: Normalizer, rtol: float = 1e-6, atol: float = 0.0) -> bool:
+        """True if every statistic matches ``other`` within tolerance."""
+        return all(np.allclose(getattr(self, k), getattr(other, k), rtol=rtol, atol=atol) for k in _NORM_KEYS)
+
+
+# ------------------------------------------------------------------------------------------ the models
+_KINDS: dict[str, type[ShapeModel]] = {}
+
+
+@contextlib.contextmanager
+def _seeded(seed: int | None):
+    """Run the block with torch's CPU RNG seeded by ``seed``, restoring the global state after."""
+    if seed is None:
+        yield
+        return
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(int(seed))
+        yield
+
+
+def _as_tensor(x, like: torch.Tensor) -> torch.Tensor:
+    return torch.as_tensor(x, dtype=like.dtype, device=like.device)
+
+
+class ShapeModel(nn.Module):
+    """Base of the shape models: normalisation buffers, feature assembly, decoding, checkpoint kind.
+
+    Subclasses set ``kind`` (the ``kind`` field of ``model.json``) and implement
+    ``forward(readings (B, T, U, 24), valves (B, T, U, 2), state=None) -> (shapes (B, T, U, 12, 3), state)``.
+    The normaliser lives in buffers ``norm_*`` (saved with the weights); the rest shape in a
+    non-persistent buffer (it follows from ``config.strut_length``).
+    """
+
+    kind: ClassVar[str] = ""
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if cls.kind:
+            _KINDS[cls.kind] = cls
+
+    def __init__(self, config: ModelConfig | None = None, normalizer: Normalizer | None = None):
+        super().__init__()
+        self.config = config if config is not None else ModelConfig()
+        if not isinstance(self.config, ModelConfig):
+            raise TypeError(f"config must be a ModelConfig, got {type(self.config).__name__}")
+        norm = normalizer if normalizer is not None else Normalizer.default(self.config.strut_length)
+        for k in _NORM_KEYS:
+            self.register_buffer(f"norm_{k}", torch.tensor(getattr(norm, k), dtype=torch.float32))
+        rest = torch.tensor(frames.rest_shape(self.config.strut_length), dtype=torch.float32)
+        self.register_buffer("rest_shape", rest, persistent=False)
+
+    # normaliser -------------------------------------------------------------------------------
+    @property
+    def normalizer(self) -> Normalizer:
+        """The stored :class:`Normalizer` (a copy, float64)."""
+        return Normalizer(**{k: getattr(self, f"norm_{k}").detach().cpu().double().numpy() for k in _NORM_KEYS})
+
+    def set_normalizer(self, normalizer: Normalizer) -> None:
+        """Replace the stored normaliser (e.g. after :meth:`Normalizer.fit` on the training set)."""
+        with torch.no_grad():
+            for k in _NORM_KEYS:
+                buf = getattr(self, f"norm_{k}")
+                buf.copy_(torch.tensor(np.array(getattr(normalizer, k)), dtype=buf.dtype))
+
+    # input / output ---------------------------------------------------------------------------
+    def _check_inputs(self, readings, valves) -> tuple[torch.Tensor, torch.Tensor]:
+        ref = self.norm_reading_mean
+        r, v = _as_tensor(readings, ref), _as_tensor(valves, ref)
+        if r.ndim != 4 or r.shape[-1] != N_READINGS:
+            raise ValueError(f"readings must have shape (B, T, U, {N_READINGS}), got {tuple(r.shape)}")
+        if v.shape != r.shape[:-1] + (N_VALVES,):
+            raise ValueError(f"valves must have shape {tuple(r.shape[:-1]) + (N_VALVES,)}, got {tuple(v.shape)}")
+        return r, v
+
+    def features(self, readings, valves) -> torch.Tensor:
+        """Normalised per-unit input features.
+
+        Parameters
+        ----------
+        readings : (B, T, U, 24) tensor or array, m
+        valves : (B, T, U, 2) tensor or array
+
+        Returns
+        -------
+        (B, T, U, F) tensor
+            ``F = config.n_inputs``: readings, own valves, then (optionally) valves of unit k-1 and
+            of unit k+1 (raw zeros where there is no neighbour), all normalised.
+        """
+        r, v = self._check_inputs(readings, valves)
+        parts = [(r - self.norm_reading_mean) / self.norm_reading_std]
+        vm, vs = self.norm_valve_mean, self.norm_valve_std
+        parts.append((v - vm) / vs)
+        if self.config.neighbour_valves:
+            zero = torch.zeros_like(v[:, :, :1])
+            prev = torch.cat([zero, v[:, :, :-1]], dim=2)
+            nxt = torch.cat([v[:, :, 1:], zero], dim=2)
+            parts += [(prev - vm) / vs, (nxt - vm) / vs]
+        return torch.cat(parts, dim=-1)
+
+    def shape_base(self) -> torch.Tensor:
+        """(12, 3) tensor: the shape a zero head output decodes to (rest shape if residual, else mean)."""
+        return self.rest_shape if self.config.residual else self.norm_shape_mean
+
+    def decode(self, out: torch.Tensor) -> torch.Tensor:
+        """Head output ``(..., 36)`` (normalised) -> shapes ``(..., 12, 3)`` m."""
+        return out.unflatten(-1, (N_NODES, 3)) * self.norm_shape_std + self.shape_base()
+
+    def normalised_mse(self, pred: torch.Tensor, target) -> torch.Tensor:
+        """Mean squared error in normalised target units (each coordinate divided by ``shape_std``).
+
+        Parameters
+        ----------
+        pred : (..., 12, 3) tensor, m
+        target : (..., 12, 3) tensor or array, m
+
+        Returns
+        -------
+        () tensor
+        """
+        target = _as_tensor(target, pred)
+        return (((pred - target) / self.norm_shape_std) ** 2).mean()
+
+    def forward(self, readings, valves, state=None):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class ShapeLSTM(ShapeModel):
+    """One LSTM for every unit (shared weights), a linear head to the unit's 12 nodes.
+
+    Parameters
+    ----------
+    config : ModelConfig, optional
+    normalizer : Normalizer, optional
+        Defaults to :meth:`Normalizer.default`; fit it on the training set and pass it here (or
+        :meth:`ShapeModel.set_normalizer`).
+    seed : int, optional
+        Seed of the weight initialisation (drawn from a private generator state; the global torch
+        RNG is left as it was).  None uses the global RNG.
+    """
+
+    kind = "lstm"
+
+    def __init__(self, config: ModelConfig | None = None, normalizer: Normalizer | None = None,
+                 seed: int | None = None):
+        super().__init__(config, normalizer)
+        c = self.config
+        with _seeded(seed):
+            self.lstm = nn.LSTM(c.n_inputs, c.hidden_size, num_layers=c.num_layers, batch_first=True,
+                                dropout=c.dropout if c.num_layers > 1 else 0.0)
+            self.drop = nn.Dropout(c.dropout)
+            self.head = nn.Linear(c.hidden_size, N_OUTPUTS)
+
+    def zero_state(self, batch: int, n_units: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Initial ``(h, c)``, each ``(num_layers, batch * n_units, hidden_size)`` zeros."""
+        z = self.norm_reading_mean.new_zeros(self.config.num_layers, batch * n_units, self.config.hidden_size)
+        return z, z.clone()
+
+    def forward(self, readings, valves, state=None):
+        """Shapes of every unit at every step.
+
+        Parameters
+        ----------
+        readings : (B, T, U, 24) tensor, m
+        valves : (B, T, U, 2) tensor
+        state : tuple of two (num_layers, B * U, hidden_size) tensors, optional
+            ``(h, c)`` carried from a previous call (row ``b * U + u`` is unit u of sequence b);
+            None starts from zeros.
+
+        Returns
+        -------
+        shapes : (B, T, U, 12, 3) tensor, m
+            Nodes in each unit's frame.
+        state : tuple of two (num_layers, B * U, hidden_size) tensors
+        """
+        x = self.features(readings, valves)
+        B, T, U, F = x.shape
+        x = x.permute(0, 2, 1, 3).reshape(B * U, T, F)
+        y, state = self.lstm(x, state)
+        out = self.head(self.drop(y))  # (B*U, T, 36)
+        shapes = self.decode(out).reshape(B, U, T, N_NODES, 3).permute(0, 2, 1, 3, 4)
+        return shapes, state
+
+
+# ----------------------------------------------------------------------------------- inference wrapper
+class _LSTMKernel:
+    """The single-step LSTM of a snapshot of a :class:`ShapeLSTM`, with preallocated buffers.
+
+    Normalisation is folded in: the input scale into the first layer's weights, the output scale and
+    the base shape into the head.  Gate rows are reordered (i, f, o, g) so one in-place sigmoid
+    covers three gates.
+    """
+
+    def __init__(self, model: ShapeLSTM, n_units: int):
+        c = model.config
+        H, U = c.hidden_size, n_units
+        self.n_layers = c.num_layers
+        with torch.no_grad():  # normal tensors (not inference tensors): reset() updates them in place
+            dt = torch.float32
+            norm = model.normalizer
+            mean = [norm.reading_mean, norm.valve_mean] + ([norm.valve_mean] * 2 if c.neighbour_valves else [])
+            std = [norm.reading_std, norm.valve_std] + ([norm.valve_std] * 2 if c.neighbour_valves else [])
+            self.in_mean = np.concatenate(mean).astype(np.float32)
+            in_std = torch.tensor(np.concatenate(std), dtype=dt)
+            order = torch.cat([torch.arange(0, 2 * H), torch.arange(3 * H, 4 * H), torch.arange(2 * H, 3 * H)])
+            self.w_ih, self.w_hh, self.bias = [], [], []
+            for layer in range(c.num_layers):
+                w_ih = getattr(model.lstm, f"weight_ih_l{layer}").detach().to(dt)[order]
+                if layer == 0:
+                    w_ih = w_ih / in_std
+                self.w_ih.append(w_ih.t().contiguous())
+                self.w_hh.append(getattr(model.lstm, f"weight_hh_l{layer}").detach().to(dt)[order].t().contiguous())
+                b = getattr(model.lstm, f"bias_ih_l{layer}").detach() + getattr(model.lstm, f"bias_hh_l{layer}").detach()
+                self.bias.append(b.to(dt)[order].contiguous())
+            std_out = model.norm_shape_std.detach().to(dt).reshape(-1)
+            self.w_head = (model.head.weight.detach().to(dt) * std_out[:, None]).t().contiguous()
+            self.b_head = (model.head.bias.detach().to(dt) * std_out + model.shape_base().detach().to(dt).reshape(-1))
+            self.h = torch.zeros(c.num_layers, U, H, dtype=dt)
+            self.c = torch.zeros(c.num_layers, U, H, dtype=dt)
+            self.gates = torch.empty(U, 4 * H, dtype=dt)
+            self.tmp = torch.empty(U, H, dtype=dt)
+            self.out = torch.empty(U, N_OUTPUTS, dtype=dt)
+        self.H = H
+        # Centred input features, numpy-side; the torch tensor shares its memory.
+        self.x_np = np.zeros((U, c.n_inputs), dtype=np.float32)
+        self.x = torch.from_numpy(self.x_np)
+        self.out_np = self.out.numpy()
+        self.neighbours = c.neighbour_valves
+        self.reset()
+
+    def reset(self) -> None:
+        self.h.zero_()
+        self.c.zero_()
+        if self.neighbours:  # padded neighbours: raw 0, centred -mean; rewritten slots are overwritten
+            vm = self.in_mean[N_READINGS:N_READINGS + N_VALVES]
+            self.x_np[0, N_READINGS + 2:N_READINGS + 4] = -vm
+            self.x_np[-1, N_READINGS + 4:N_READINGS + 6] = -vm
+
+    def step(self, readings: np.ndarray, valves: np.ndarray) -> np.ndarray:
+        x, m, R, V = self.x_np, self.in_mean, N_READINGS, N_VALVES
+        np.subtract(readings, m[:R], out=x[:, :R], casting="unsafe")
+        np.subtract(valves, m[R:R + V], out=x[:, R:R + V], casting="unsafe")
+        if self.neighbours:
+            np.subtract(valves[:-1], m[R:R + V], out=x[1:, R + V:R + 2 * V], casting="unsafe")
+            np.subtract(valves[1:], m[R:R + V], out=x[:-1, R + 2 * V:R + 3 * V], casting="unsafe")
+        H, g, tmp = self.H, self.gates, self.tmp
+        with torch.inference_mode():
+            inp = self.x
+            for layer in range(self.n_layers):
+                h, c = self.h[layer], self.c[layer]
+                torch.addmm(self.bias[layer], inp, self.w_ih[layer], out=g)
+                g.addmm_(h, self.w_hh[layer])
+                g[:, :3 * H].sigmoid_()
+                gg = g[:, 3 * H:].tanh_()
+                c.mul_(g[:, H:2 * H]).addcmul_(g[:, :H], gg)
+                torch.tanh(c, out=tmp)
+                torch.mul(g[:, 2 * H:3 * H], tmp, out=h)
+                inp = h
+            torch.addmm(self.b_head, inp, self.w_head, out=self.out)
+        return self.out_np.reshape(-1, N_NODES, 3).astype(np.float64)
+
+
+def _check_step_inputs(readings, valves, n_units: int) -> tuple[np.ndarray, np.ndarray]:
+    r = np.asarray(readings)
+    v = np.asarray(valves)
+    if r.shape != (n_units, N_READINGS):
+        raise ValueError(f"readings must have shape ({n_units}, {N_READINGS}), got {r.shape}")
+    if v.shape != (n_units, N_VALVES):
+        raise ValueError(f"valves must have shape ({n_units}, {N_VALVES}), got {v.shape}")
+    return r, v
+
+
+def _check_sequence_inputs(readings, valves, n_units: int) -> tuple[np.ndarray, np.ndarray]:
+    r = np.asarray(readings, dtype=np.float32)
+    v = np.asarray(valves, dtype=np.float32)
+    if r.ndim != 3 or r.shape[1:] != (n_units, N_READINGS):
+        raise ValueError(f"readings must have shape (T, {n_units}, {N_READINGS}), got {r.shape}")
+    if v.shape != r.shape[:2] + (N_VALVES,):
+        raise ValueError(f"valves must have shape {r.shape[:2] + (N_VALVES,)}, got {v.shape}")
+    return r, v
+
+
+class ShapeRecognizer:
+    """Inference wrapper for a running robot: streaming :meth:`step` and batched :meth:`predict`.
+
+    Works with any :class:`ShapeModel` (the LSTM and the MLP baseline).  The model is put in eval
+    mode.  The recognizer works from a snapshot of the weights taken at construction and at every
+    :meth:`reset`: after changing the weights, call :meth:`reset` (or build a new recognizer).
+
+    Parameters
+    ----------
+    model : ShapeModel
+    n_units : int
+        Units of the robot (5).
+    """
+
+    def __init__(self, model: ShapeModel, n_units: int = 5):
+        if not isinstance(model, ShapeModel):
+            raise TypeError(f"model must be a ShapeModel, got {type(model).__name__}")
+        if isinstance(n_units, bool) or not isinstance(n_units, numbers.Integral) or n_units < 1:
+            raise ValueError(f"n_units must be an integer >= 1, got {n_units!r}")
+        self.model = model
+        self.n_units = int(n_units)
+        self._kernel: _LSTMKernel | None = None
+        self._state = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the carried state (start of an episode) and re-snapshot the model's weights."""
+        self.model.eval()
+        if isinstance(self.model, ShapeLSTM) and self.model.rest_shape.device.type == "cpu":
+            self._kernel = _LSTMKernel(self.model, self.n_units)
+        else:
+            self._kernel = None
+        self._state = None
+
+    def step(self, readings: np.ndarray, valves: np.ndarray) -> np.ndarray:
+        """One time step of every unit, carrying the recurrent state.
+
+        Parameters
+        ----------
+        readings : (n_units, 24) float
+            Thread readings, m.
+        valves : (n_units, 2) float
+            Valve commands in [0, 1].
+
+        Returns
+        -------
+        (n_units, 12, 3) float
+            Unit shapes, m (a new array).
+        """
+        r, v = _check_step_inputs(readings, valves, self.n_units)
+        if self._kernel is not None:
+            return self._kernel.step(r, v)
+        with torch.inference_mode():
+            shapes, self._state = self.model(r[None, None], v[None, None], self._state)
+        return shapes[0, 0].cpu().numpy().astype(np.float64)
+
+    def predict(self, readings: np.ndarray, valves: np.ndarray) -> np.ndarray:
+        """A whole sequence at once from a fresh state (the streaming state is not touched).
+
+        Parameters
+        ----------
+        readings : (T, n_units, 24) float, m
+        valves : (T, n_units, 2) float
+
+        Returns
+        -------
+        (T, n_units, 12, 3) float
+            Equal (to float32 rounding) to ``reset()`` then ``step`` over the T steps.
+        """
+        r, v = _check_sequence_inputs(readings, valves, self.n_units)
+        if len(r) == 0:
+            return np.empty((0, self.n_units, N_NODES, 3))
+        self.model.eval()
+        with torch.inference_mode():
+            shapes, _ = self.model(torch.from_numpy(r)[None], torch.from_numpy(v)[None])
+        return shapes[0].cpu().numpy().astype(np.float64)
+
+
+# ----------------------------------------------------------------------------------------- checkpoints
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _atomic_write(path: pathlib.Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def save_model(path_dir, model: ShapeModel, normalizer: Normalizer | None = None,
+               config: ModelConfig | None = None, extra: dict | None = None) -> pathlib.Path:
+    """Write a checkpoint directory: ``model.safetensors`` (weights + normaliser) and ``model.json``.
+
+    Parameters
+    ----------
+    path_dir : str or path
+        Directory, created if needed; existing checkpoint files in it are replaced.
+    model : ShapeModel
+        :class:`ShapeLSTM` or :class:`recog.baselines.MLPBaseline`.
+    normalizer : Normalizer, optional
+        Stored instead of the model's own normaliser buffers (default: the model's).
+    config : ModelConfig, optional
+        Must equal ``model.config`` if given (default: ``model.config``).
+    extra : dict, optional
+        JSON-serialisable metadata (training run, dataset, metrics ...), stored under ``"extra"``.
+
+    Returns
+    -------
+    pathlib.Path
+        The directory.
+    """
+    from safetensors.torch import save as st_save
+
+    if not isinstance(model, ShapeModel) or not model.kind:
+        raise TypeError(f"model must be a ShapeLSTM or MLPBaseline, got {type(model).__name__}")
+    if config is not None and config != model.config:
+        raise ValueError(f"config {config} does not match the model's {model.config}")
+    extra = {} if extra is None else extra
+    if not isinstance(extra, dict):
+        raise TypeError(f"extra must be a dict, got {type(extra).__name__}")
+    tensors = {k: v.detach().to("cpu", torch.float32).contiguous().clone() for k, v in model.state_dict().items()}
+    if normalizer is not None:
+        for k in _NORM_KEYS:
+            tensors[f"norm_{k}"] = torch.tensor(getattr(normalizer, k), dtype=torch.float32)
+    blob = st_save(tensors, metadata={"format": FORMAT_NAME, "format_version": str(FORMAT_VERSION), "kind": model.kind})
+    meta = {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "kind": model.kind,
+        "config": model.config.to_dict(),
+        "weights_sha256": hashlib.sha256(blob).hexdigest(),
+        "torch_version": torch.__version__,
+        "extra": extra,
+    }
+    try:
+        text = json.dumps(meta, indent=2, allow_nan=False) + "\n"
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"extra metadata is not JSON-serialisable: {_one_line(exc)}") from exc
+    path = pathlib.Path(path_dir)
+    path.mkdir(parents=True, exist_ok=True)
+    _atomic_write(path / WEIGHTS_FILE, blob)
+    _atomic_write(path / META_FILE, text.encode())
+    log.info("saved %s model (%d tensors) to %s", model.kind, len(tensors), path)
+    return path
+
+
+def load_model(path_dir) -> tuple[ShapeModel, dict[str, Any]]:
+    """Read a checkpoint written by :func:`save_model` (never unpickles anything).
+
+    Parameters
+    ----------
+    path_dir : str or path
+        The checkpoint directory.
+
+    Returns
+    -------
+    model : ShapeModel
+        A :class:`ShapeLSTM` or :class:`recog.baselines.MLPBaseline` (``kind`` in model.json), in
+        eval mode, on the CPU.
+    metadata : dict
+        The parsed ``model.json`` (``format``, ``format_version``, ``kind``, ``config``,
+        ``weights_sha256``, ``torch_version``, ``extra``).
+
+    Raises
+    ------
+    ModelError
+        Missing or corrupt file, wrong format or version, unknown kind, invalid config, or weights
+        that do not match the config; the message is one line naming the file.
+    """
+    from safetensors.torch import load as st_load
+
+    from . import baselines  # noqa: F401  (registers the "mlp" kind)
+
+    path = pathlib.Path(path_dir)
+    meta_path, w_path = path / META_FILE, path / WEIGHTS_FILE
+    if not path.is_dir():
+        raise ModelError(f"{path}: checkpoint directory not found")
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ModelError(f"{meta_path}: file missing") from None
+    except json.JSONDecodeError as exc:
+        raise ModelError(f"{meta_path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ModelError(f"{meta_path}: cannot be read ({_one_line(exc)})") from None
+    if not isinstance(meta, dict):
+        raise ModelError(f"{meta_path}: expected a JSON object, got {type(meta).__name__}")
+    if meta.get("format") != FORMAT_NAME:
+        raise ModelError(f"{meta_path}: format {meta.get('format')!r}, expected {FORMAT_NAME!r}")
+    version = meta.get("format_version")
+    if isinstance(version, bool) or version != FORMAT_VERSION:
+        raise ModelError(f"{meta_path}: format_version {version!r} is not supported (this code reads {FORMAT_VERSION})")
+    kind = meta.get("kind")
+    if kind not in _KINDS:
+        raise ModelError(f"{meta_path}: unknown model kind {kind!r}, expected one of {sorted(_KINDS)}")
+    try:
+        config = ModelConfig.from_dict(meta.get("config"))
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"{meta_path}: bad config ({_one_line(exc)})") from None
+    if not isinstance(meta.get("extra", {}), dict):
+        raise ModelError(f"{meta_path}: 'extra' must be a JSON object")
+
+    try:
+        blob = w_path.read_bytes()
+    except FileNotFoundError:
+        raise ModelError(f"{w_path}: file missing") from None
+    except OSError as exc:
+        raise ModelError(f"{w_path}: cannot be read ({_one_line(exc)})") from None
+    digest = meta.get("weights_sha256")
+    if digest is not None and hashlib.sha256(blob).hexdigest() != digest:
+        raise ModelError(f"{w_path}: checksum mismatch (corrupt, or not the weights {META_FILE} describes)")
+    try:
+        tensors = st_load(blob)
+    except Exception as exc:  # safetensors raises its own error types for malformed files
+        raise ModelError(f"{w_path}: not a readable safetensors file ({_one_line(exc)})") from None
+
+    model = _KINDS[kind](config)
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(tensors))
+    unexpected = sorted(set(tensors) - set(expected))
+    if missing or unexpected:
+        raise ModelError(f"{w_path}: tensors do not match the {kind} config in {META_FILE} "
+                         f"(missing {missing}, unexpected {unexpected})")
+    for k, want in expected.items():
+        got = tensors[k]
+        if tuple(got.shape) != tuple(want.shape):
+            raise ModelError(f"{w_path}: tensor {k!r} has shape {tuple(got.shape)}, the config in {META_FILE} "
+                             f"expects {tuple(want.shape)}")
+        if not got.is_floating_point():
+            raise ModelError(f"{w_path}: tensor {k!r} has dtype {got.dtype}, expected floating point")
+        if not torch.isfinite(got).all():
+            raise ModelError(f"{w_path}: tensor {k!r} holds non-finite values")
+    try:
+        Normalizer(**{k: tensors[f"norm_{k}"].double().numpy() for k in _NORM_KEYS})
+    except ValueError as exc:
+        raise ModelError(f"{w_path}: invalid normaliser ({_one_line(exc)})") from None
+    model.load_state_dict({k: v.to(expected[k].dtype) for k, v in tensors.items()}, strict=True)
+    model.eval()
+    log.info("loaded %s model from %s", kind, path)
+    return model, meta

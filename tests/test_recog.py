@@ -1,0 +1,362 @@
+"""Shape recognition (recog): models, streaming, checkpoints, baselines."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from recog import (GeometricBaseline, MLPBaseline, MLPRecognizer, ModelConfig, ModelError, Normalizer, ShapeLSTM,
+                   ShapeRecognizer, length_jacobian, load_model, save_model)
+from recog import bench
+from simdata import frames, t6
+from simdata.params import GEOMETRY
+
+L = GEOMETRY.strut_length
+L0 = GEOMETRY.natural_length
+Q0 = t6.rest_reduced(L)
+REST = frames.rest_shape(L)
+
+
+def synthetic_episodes(rng, n_episodes=4, T=30, n_units=5):
+    """Smooth random reduced-coordinate trajectories per unit -> (readings, valves, shapes).
+
+    Returns readings (E, T, U, 24), valves (E, T, U, 2), shapes (E, T, U, 12, 3).
+    """
+    amp = np.array([0.004, 0.2, 0.05, 0.02])
+    t = np.arange(T)[None, :, None, None] * 0.15
+    phase = rng.uniform(0, 2 * np.pi, (n_episodes, 1, n_units, 4))
+    scale = rng.uniform(0.3, 1.0, (n_episodes, 1, n_units, 4))
+    q = Q0 + amp * scale * np.sin(t + phase)  # (E, T, U, 4)
+    X = np.array([t6.nodes_from_reduced(qq, L) for qq in q.reshape(-1, 4)]).reshape(q.shape[:3] + (12, 3))
+    shapes = frames.to_unit_frame(X)
+    readings = np.maximum(t6.thread_lengths(X), L0)
+    valves = np.clip(0.5 + 0.5 * np.sin(t * 0.7 + phase[..., :2]), 0.0, 1.0)
+    valves = np.broadcast_to(valves, q.shape[:3] + (2,)).copy()
+    return readings, valves, shapes
+
+
+def strut_fix(X):
+    """Move each strut's ends symmetrically about its midpoint to length L."""
+    X = X.copy()
+    for a, b in t6.STRUTS:
+        m, d = 0.5 * (X[a] + X[b]), X[a] - X[b]
+        d *= L / np.linalg.norm(d) / 2
+        X[a], X[b] = m + d, m - d
+    return X
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Tiny tensors: one thread avoids OpenMP contention when the machine is busy (restored after)."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="module")
+def data():
+    return synthetic_episodes(np.random.default_rng(0))
+
+
+# ------------------------------------------------------------------------------------------ config
+@pytest.mark.parametrize("bad", [dict(hidden_size=0), dict(hidden_size=2.5), dict(num_layers=3), dict(dropout=1.0),
+                                 dict(dropout=-0.1), dict(neighbour_valves=1), dict(residual="yes"),
+                                 dict(strut_length=0.0)])
+def test_config_validation(bad):
+    with pytest.raises(ValueError):
+        ModelConfig(**bad)
+
+
+def test_config_dict_round_trip():
+    c = ModelConfig(hidden_size=16, num_layers=2, neighbour_valves=True, dropout=0.1, residual=False)
+    assert ModelConfig.from_dict(c.to_dict()) == c
+    assert c.n_inputs == 30 and ModelConfig().n_inputs == 26
+    with pytest.raises(ValueError, match="unknown"):
+        ModelConfig.from_dict({"hidden": 3})
+
+
+def test_normalizer_fit(data):
+    readings, valves, shapes = data
+    n = Normalizer.fit(readings, valves, shapes)
+    np.testing.assert_allclose(n.reading_mean, readings.reshape(-1, 24).mean(0))
+    assert n.shape_mean.shape == (12, 3) and np.all(n.shape_std >= 1e-4) and np.all(n.reading_std >= 1e-3)
+    with pytest.raises(ValueError):
+        Normalizer(**{**{k: getattr(n, k) for k in ("reading_mean", "valve_mean", "valve_std", "shape_mean",
+                                                       "shape_std")}, "reading_std": np.zeros(24)})
+
+
+# ------------------------------------------------------------------------------------------ models
+@pytest.mark.parametrize("cls", [ShapeLSTM, MLPBaseline])
+def test_forward_shapes_and_residual_at_zero_weights(cls, data):
+    readings, valves, shapes = data
+    model = cls(ModelConfig(hidden_size=8), Normalizer.fit(readings, valves, shapes), seed=1)
+    out, _ = model(torch.tensor(readings[:2, :7]), torch.tensor(valves[:2, :7]))
+    assert out.shape == (2, 7, 5, 12, 3)
+    with torch.no_grad():
+        model.head.weight.zero_()
+        model.head.bias.zero_()
+    out, _ = model(readings[:2, :7], valves[:2, :7])
+    np.testing.assert_allclose(out.detach().numpy(), np.broadcast_to(REST, out.shape), atol=1e-7)
+    np.testing.assert_allclose(frames.to_unit_frame(REST), REST, atol=1e-12)  # rest is in its own frame
+    # Non-residual: zero head output is the training-set mean shape.
+    model = cls(ModelConfig(hidden_size=8, residual=False), Normalizer.fit(readings, valves, shapes), seed=1)
+    with torch.no_grad():
+        model.head.weight.zero_()
+        model.head.bias.zero_()
+    out, _ = model(readings[:1, :3], valves[:1, :3])
+    np.testing.assert_allclose(out[0, 0, 0].detach().numpy(), shapes.reshape(-1, 12, 3).mean(0), atol=1e-7)
+
+
+def test_weights_are_shared_across_units(data):
+    readings, valves, _ = data
+    model = ShapeLSTM(ModelConfig(hidden_size=8), seed=2)
+    perm = [3, 0, 4, 1, 2]
+    out, _ = model(readings[:1], valves[:1])
+    out_p, _ = model(readings[:1, :, perm], valves[:1, :, perm])
+    torch.testing.assert_close(out_p, out[:, :, perm])
+
+
+def test_neighbour_valve_features():
+    model = ShapeLSTM(ModelConfig(hidden_size=4, neighbour_valves=True), seed=0)
+    v = torch.arange(10, dtype=torch.float32).reshape(1, 1, 5, 2) / 10
+    r = torch.full((1, 1, 5, 24), 0.08)
+    f = model.features(r, v)
+    n = model.normalizer
+    norm = lambda x: (np.asarray(x) - n.valve_mean) / n.valve_std  # noqa: E731
+    assert f.shape == (1, 1, 5, 30)
+    np.testing.assert_allclose(f[0, 0, 0, 26:28], norm([0.0, 0.0]), atol=1e-6)  # no unit k-1: zeros
+    np.testing.assert_allclose(f[0, 0, 2, 26:28], norm(v[0, 0, 1]), atol=1e-6)
+    np.testing.assert_allclose(f[0, 0, 2, 28:30], norm(v[0, 0, 3]), atol=1e-6)
+    np.testing.assert_allclose(f[0, 0, 4, 28:30], norm([0.0, 0.0]), atol=1e-6)  # no unit k+1
+
+
+@pytest.mark.parametrize("make", [
+    lambda n: ShapeLSTM(ModelConfig(), n, seed=3),
+    lambda n: ShapeLSTM(ModelConfig(hidden_size=16, num_layers=2, neighbour_valves=True, dropout=0.2), n, seed=3),
+    lambda n: MLPBaseline(ModelConfig(hidden_size=16, neighbour_valves=True), n, seed=3),
+])
+def test_streaming_equals_batched(make, data):
+    readings, valves, shapes = data
+    model = make(Normalizer.fit(readings, valves, shapes))
+    model.train()  # the recognizer must switch dropout off itself
+    rec = ShapeRecognizer(model, n_units=5)
+    batched = rec.predict(readings[0], valves[0])
+    assert batched.shape == (30, 5, 12, 3) and batched.dtype == np.float64
+    rec.reset()
+    streamed = np.stack([rec.step(readings[0, k], valves[0, k]) for k in range(15)])
+    rec.predict(readings[1], valves[1])  # a batched call in between leaves the stream alone
+    streamed = np.concatenate([streamed, np.stack([rec.step(readings[0, k], valves[0, k]) for k in range(15, 30)])])
+    np.testing.assert_allclose(streamed, batched, atol=1e-5, rtol=0)
+    assert np.max(np.abs(streamed - batched)) < 1e-6
+    rec.reset()
+    np.testing.assert_allclose(rec.step(readings[0, 0], valves[0, 0]), batched[0], atol=1e-5)
+
+
+def test_recognizer_checks_shapes():
+    rec = ShapeRecognizer(ShapeLSTM(seed=0))
+    with pytest.raises(ValueError, match="readings"):
+        rec.step(np.zeros((4, 24)), np.zeros((4, 2)))
+    with pytest.raises(ValueError, match="valves"):
+        rec.step(np.full((5, 24), 0.08), np.zeros((5, 3)))
+    with pytest.raises(ValueError, match="valves"):
+        rec.predict(np.full((3, 5, 24), 0.08), np.zeros((2, 5, 2)))
+
+
+def test_tiny_overfit_lowers_loss(data):
+    readings, valves, shapes = data
+    model = ShapeLSTM(ModelConfig(hidden_size=32), Normalizer.fit(readings, valves, shapes), seed=4)
+    r, v, s = (torch.tensor(x, dtype=torch.float32) for x in data)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    losses = []
+    for _ in range(100):
+        opt.zero_grad()
+        pred, _ = model(r, v)
+        loss = model.normalised_mse(pred, s)
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.5 * losses[0], (losses[0], losses[-1])
+
+
+# ------------------------------------------------------------------------------------------ checkpoints
+@pytest.mark.parametrize("cls", [ShapeLSTM, MLPBaseline])
+def test_save_load_round_trip(cls, data, tmp_path):
+    readings, valves, shapes = data
+    model = cls(ModelConfig(hidden_size=16, num_layers=2, neighbour_valves=True), seed=5)
+    norm = Normalizer.fit(readings, valves, shapes)
+    save_model(tmp_path / "ckpt", model, norm, model.config, extra={"epoch": 3, "dataset": "synthetic"})
+    loaded, meta = load_model(tmp_path / "ckpt")
+    assert type(loaded) is cls and loaded.config == model.config and not loaded.training
+    assert meta["format"] == "tensegrity-shape-lstm" and meta["format_version"] == 1 and meta["kind"] == cls.kind
+    assert meta["extra"] == {"epoch": 3, "dataset": "synthetic"}
+    assert loaded.normalizer.allclose(norm)
+    model.set_normalizer(norm)
+    model.eval()
+    a = ShapeRecognizer(model).predict(readings[0], valves[0])
+    b = ShapeRecognizer(loaded).predict(readings[0], valves[0])
+    np.testing.assert_array_equal(a, b)
+
+
+def _checkpoint(tmp_path, hidden=8):
+    path = tmp_path / "ckpt"
+    save_model(path, ShapeLSTM(ModelConfig(hidden_size=hidden), seed=6))
+    return path
+
+
+def _expect_error(path, fragment, name):
+    with pytest.raises(ModelError) as err:
+        load_model(path)
+    msg = str(err.value)
+    assert "\n" not in msg and name in msg and fragment in msg, msg
+    assert isinstance(err.value, ValueError)
+
+
+def test_corrupt_weights_raise_model_error(tmp_path):
+    path = _checkpoint(tmp_path)
+    w = path / "model.safetensors"
+    blob = bytearray(w.read_bytes())
+    blob[len(blob) // 2] ^= 0xFF  # flip bits in the payload: only the checksum can see it
+    w.write_bytes(bytes(blob))
+    _expect_error(path, "checksum", "model.safetensors")
+    # Without the checksum, a garbage or truncated file still fails as a file error, never unpickled.
+    meta = json.loads((path / "model.json").read_text())
+    del meta["weights_sha256"]
+    (path / "model.json").write_text(json.dumps(meta))
+    w.write_bytes(b"\x80\x04not a safetensors file at all")
+    _expect_error(path, "safetensors", "model.safetensors")
+    torch.save({"x": torch.zeros(2)}, w)  # a pickle in disguise
+    _expect_error(path, "safetensors", "model.safetensors")
+    w.unlink()
+    _expect_error(path, "missing", "model.safetensors")
+
+
+@pytest.mark.parametrize("edit, fragment", [
+    (lambda m: m.update(format_version=2), "format_version 2"),
+    (lambda m: m.update(format="something-else"), "format"),
+    (lambda m: m.update(kind="transformer"), "kind"),
+    (lambda m: m["config"].update(hidden_size=32), "shape"),
+    (lambda m: m["config"].update(num_layers=2), "missing"),
+    (lambda m: m["config"].update(hidden_size=-1), "bad config"),
+    (lambda m: m["config"].update(colour="red"), "bad config"),
+])
+def test_wrong_metadata_raises_model_error(tmp_path, edit, fragment):
+    path = _checkpoint(tmp_path)
+    meta = json.loads((path / "model.json").read_text())
+    edit(meta)
+    (path / "model.json").write_text(json.dumps(meta))
+    _expect_error(path, fragment, "model.json")
+
+
+def test_missing_or_broken_json_raises_model_error(tmp_path):
+    path = _checkpoint(tmp_path)
+    (path / "model.json").write_text("{not json")
+    _expect_error(path, "not valid JSON", "model.json")
+    (path / "model.json").unlink()
+    _expect_error(path, "missing", "model.json")
+    _expect_error(tmp_path / "nowhere", "not found", "nowhere")
+
+
+def test_save_rejects_unserialisable_extra(tmp_path):
+    with pytest.raises(ValueError, match="JSON"):
+        save_model(tmp_path / "c", ShapeLSTM(seed=0), extra={"x": object()})
+    assert not (tmp_path / "c" / "model.json").exists()
+
+
+# ------------------------------------------------------------------------------------------ baselines
+def test_geometric_baseline_recovers_exact_shapes():
+    """Exact lengths of a random valid shape -> the shape, from a start within 1 mm (streaming)."""
+    rng = np.random.default_rng(7)
+    geo = GeometricBaseline(n_units=1)
+    n = 0
+    while n < 10:
+        dq = np.array([0.004, 0.15, 0.1, 0.015]) * rng.uniform(-1, 1, 4)
+        X = strut_fix(t6.nodes_from_reduced(Q0 + dq, L) + 0.003 * rng.standard_normal((12, 3)))
+        X = X @ np.linalg.qr(rng.standard_normal((3, 3)))[0].T + rng.standard_normal(3)  # any pose
+        lengths = t6.thread_lengths(X)
+        if lengths.min() < L0 + 3e-3:  # a slack thread carries no length: not exactly recoverable
+            continue
+        if np.linalg.svd(length_jacobian(X), compute_uv=False)[-1] < 0.03:
+            continue  # near a self-stressed state a twin shape lies within the start's reach (see below)
+        truth = frames.to_unit_frame(X)
+        start = strut_fix(truth + 0.001 * rng.standard_normal((12, 3)))
+        shape, cost = geo.solve_unit(lengths, start)
+        assert np.max(np.abs(shape - truth)) < 1e-4 and cost < 1e-16
+        n += 1
+
+
+def test_geometric_baseline_tracks_a_pressure_ramp():
+    """From rest through the static model's Pattern 1 and Pattern 2 deformations (0 -> 0.4 MPa)."""
+    from simdata import statics
+    from simdata.materials import load_materials
+    from simdata.params import FRICTION
+
+    mats = load_materials()
+    X = np.stack([np.stack([e.nodes for e in statics.Solver(statics.UnitModel(mats, FRICTION, p)).sweep(
+        np.linspace(0.0, 0.4e6, 5))]) for p in (1, 2)], axis=1)  # (5 steps, 2 units, 12, 3)
+    geo = GeometricBaseline(n_units=2)
+    out = geo.predict(t6.thread_lengths(X), np.zeros((5, 2, 2)))
+    assert out.shape == (5, 2, 12, 3)
+    assert np.max(np.abs(out - frames.to_unit_frame(X))) < 1e-4
+    # Every contact-free equilibrium is self-stressed (muscles pull along thread/strut lines), so its
+    # length jacobian has rank 29: one deformation the readings fix only to second order.
+    assert max(np.linalg.svd(length_jacobian(x), compute_uv=False)[-1] for x in X.reshape(-1, 12, 3)) < 1e-6
+
+
+def test_thread_lengths_leave_a_twin_near_rest():
+    """The documented limit: a shape just off the rest state has a twin with exactly the same 30
+    lengths a few mm away, and a solve from rest may land on either (geometry alone cannot decide)."""
+    assert np.linalg.matrix_rank(length_jacobian(REST), tol=1e-9) == 29  # rest: one infinitesimal mechanism
+    X = t6.nodes_from_reduced(Q0 + 0.1 * np.array([0.27 * 0.004, -0.46 * 0.3, 0.0, -0.97 * 0.03]), L)
+    assert np.linalg.matrix_rank(length_jacobian(X), tol=1e-9) == 30  # the truth itself is isolated
+    twin, cost = GeometricBaseline(n_units=1).solve_unit(t6.thread_lengths(X))  # from rest
+    np.testing.assert_allclose(t6.thread_lengths(twin), t6.thread_lengths(X), atol=1e-9)
+    np.testing.assert_allclose(t6.strut_lengths(twin), L, atol=1e-9)
+    assert np.max(np.abs(twin - frames.to_unit_frame(X))) > 1e-3
+
+
+def test_geometric_baseline_slack_is_an_inequality():
+    dq = np.array([0.0075, -0.4414, -0.0983, -0.035])  # six threads end below l0 (slack)
+    X = np.stack([t6.nodes_from_reduced(Q0 + s * dq, L) for s in np.linspace(0.0, 1.0, 12)])
+    true = t6.thread_lengths(X[-1])
+    assert np.sum(true < L0) == 6
+    readings = np.maximum(t6.thread_lengths(X), L0)
+    geo = GeometricBaseline(n_units=1)
+    shape = geo.predict(readings[:, None], np.zeros((12, 1, 2)))[-1, 0]
+    est = t6.thread_lengths(shape)
+    taut = readings[-1] > L0 + geo.slack_tol
+    np.testing.assert_allclose(est[taut], readings[-1, taut], atol=1e-6)
+    assert np.all(est[~taut] <= L0 + 1e-6)
+    np.testing.assert_allclose(t6.strut_lengths(shape), L, atol=1e-6)
+
+
+def test_baselines_share_the_interface(data):
+    readings, valves, _ = data
+    mlp = MLPBaseline(ModelConfig(hidden_size=8), seed=8)
+    out, state = mlp(readings[:1], valves[:1])
+    assert out.shape == (1, 30, 5, 12, 3) and state is None
+    for rec in (MLPRecognizer(mlp, n_units=5), GeometricBaseline(n_units=5)):
+        rec.reset()
+        assert rec.step(readings[0, 0], valves[0, 0]).shape == (5, 12, 3)
+        assert rec.predict(readings[0, :3], valves[0, :3]).shape == (3, 5, 12, 3)
+
+
+# ------------------------------------------------------------------------------------------ speed, output
+def test_step_is_fast():
+    t = bench.time_step(ShapeRecognizer(ShapeLSTM(seed=0), n_units=5), n_steps=300, warmup=30, threads=1)
+    assert t["median_s"] < 5e-3, t  # lenient; ~35 us measured on one core
+    assert torch.get_num_threads() >= 1
+
+
+def test_prints_nothing(capsys, tmp_path, data):
+    readings, valves, _ = data
+    model = ShapeLSTM(ModelConfig(hidden_size=8), seed=9)
+    save_model(tmp_path / "c", model, extra={"note": "quiet"})
+    loaded, _ = load_model(tmp_path / "c")
+    rec = ShapeRecognizer(loaded)
+    rec.step(readings[0, 0], valves[0, 0])
+    rec.predict(readings[0, :2], valves[0, :2])
+    GeometricBaseline().step(readings[0, 0], valves[0, 0])
+    out = capsys.readouterr()
+    assert out.out == "" and out.err == ""
