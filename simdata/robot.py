@@ -94,17 +94,17 @@ class RobotConfig:
     muscle_damping: float = 0.2
     pressure_tau: float = 0.4
     supply_pressure: float = SUPPLY.pressure
-    timestep: float = 0.002
+    timestep: float = 0.0025
     control_dt: float = 0.005
     impratio: float = 1.0
-    muscle_friction: str = "coulomb"
+    muscle_friction: str = "factor"
     friction_solref: tuple = (0.004, 1.0)
     friction_solimp: tuple = (0.9999, 0.99999, 0.001, 0.5, 2.0)
     noslip_iterations: int = 0
     gravity: bool = True
     contact_solref: tuple = (0.005, 1.0)
     contact_solimp: tuple = (0.9, 0.95, 0.001, 0.5, 2.0)
-    joint_solref: tuple = (0.004, 1.0)
+    joint_solref: tuple = (0.005, 1.0)
     joint_solimp: tuple = (0.99, 0.999, 0.001, 0.5, 2.0)
 
     def __post_init__(self):
@@ -269,9 +269,10 @@ def _add_strut_stops(spec: mujoco.MjSpec, nodes: np.ndarray, geometry: UnitGeome
     """Strut-strut contact: the static model's 15 mm stop (a tip component touching a strut).
 
     Each strut gets a massless, invisible capsule of radius ``contact_distance / 2`` that collides
-    only with the other struts' (collision bit 4; walls and the visible geoms use bits 1 and 2).
-    Pairs that already lie closer than that at rest -- struts of neighbouring units that meet at
-    a joint node -- are excluded, as mujoco.md advises.
+    only with the struts of its own unit: collision bit 4 for even units and 8 for odd ones (walls
+    and the visible geoms use bits 1 and 2), so neighbours, which meet at joint nodes, never
+    test each other (mujoco.md: shared nodes report false overlaps).  Units two apart share a bit
+    but never come close; any pair that overlaps at rest is excluded all the same.
     """
     n_units = nodes.shape[0]
     r = 0.5 * geometry.contact_distance
@@ -281,11 +282,11 @@ def _add_strut_stops(spec: mujoco.MjSpec, nodes: np.ndarray, geometry: UnitGeome
             half = 0.5 * (nodes[k, b] - nodes[k, a])
             body.add_geom(name=_name(k, f"stop{t6.STRUT_NAMES[s]}"), type=mujoco.mjtGeom.mjGEOM_CAPSULE,
                           fromto=np.concatenate([-half, half]), size=[r, 0, 0], density=0.0,
-                          contype=4, conaffinity=4, condim=1, group=4, rgba=[0, 0, 0, 0])
+                          contype=4 << (k % 2), conaffinity=4 << (k % 2), condim=1, group=4, rgba=[0, 0, 0, 0])
     seg = [(k, s, nodes[k, a], nodes[k, b]) for k in range(n_units) for s, (a, b) in enumerate(t6.STRUTS)]
     for i, (k1, s1, a1, b1) in enumerate(seg):
         for k2, s2, a2, b2 in seg[i + 1:]:
-            if k1 != k2 and t6.segment_distance(a1, b1, a2, b2) < 2 * r + 1e-3:
+            if k1 != k2 and (k1 - k2) % 2 == 0 and t6.segment_distance(a1, b1, a2, b2) < 2 * r + 1e-3:
                 spec.add_exclude(bodyname1=_name(k1, f"strut{t6.STRUT_NAMES[s1]}"),
                                  bodyname2=_name(k2, f"strut{t6.STRUT_NAMES[s2]}"))
 

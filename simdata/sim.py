@@ -167,7 +167,8 @@ class Simulation:
         """Raise :class:`SimulationDiverged` on non-finite state, MuJoCo warnings or absurd speed."""
         d = self.data
         reason = None
-        warned = [mujoco.mjtWarning(i).name for i, w in enumerate(d.warning) if w.number]
+        counts = d.warning.number  # one array read: iterating the structs costs ~70 us
+        warned = [mujoco.mjtWarning(i).name for i in np.flatnonzero(counts)] if counts.any() else []
         if warned:
             reason = "MuJoCo warning " + ", ".join(warned)
         elif not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):

@@ -36,9 +36,10 @@ def _site_force_to_qfrc(model, data, site_a, site_b, tension):
     return out
 
 
-def test_forces_equal_material_laws():
+@pytest.mark.parametrize("muscle_friction", ["factor", "coulomb"])
+def test_forces_equal_material_laws(muscle_friction):
     """What MuJoCo applies (qfrc_spring, actuator_force) equals the static model's laws."""
-    rb = R.make_robot(R.RobotConfig(n_units=1, gravity=False))
+    rb = R.make_robot(R.RobotConfig(n_units=1, gravity=False, muscle_friction=muscle_friction))
     rb.set_valves([[0, 1]])
     rb.step(400)
     mats = load_materials()
@@ -65,8 +66,12 @@ def test_forces_equal_material_laws():
     c = friction_variant("calibrated").capstan_factor
     applied = -rb.data.actuator_force[rb.idx.muscle_actuators[0]]
     loss = rb.model.tendon_frictionloss[rb.idx.muscle_tendons[0]]
-    np.testing.assert_allclose(applied - loss, c * law, rtol=0.01, atol=1e-3)  # shortening limit
-    np.testing.assert_allclose(applied + loss, law / c, rtol=0.01, atol=1e-3)  # pulled-out limit
+    if muscle_friction == "coulomb":
+        np.testing.assert_allclose(applied - loss, c * law, rtol=0.01, atol=1e-3)  # shortening limit
+        np.testing.assert_allclose(applied + loss, law / c, rtol=0.01, atol=1e-3)  # pulled-out limit
+    else:
+        np.testing.assert_allclose(applied, c * law, rtol=0.01, atol=1e-3)
+        assert np.all(loss == 0)
 
 
 @pytest.mark.parametrize("variant", ["calibrated", "frictionless"])
