@@ -1,0 +1,240 @@
+"""Proprioceptive odometry: unit shapes + grip states -> world poses of every unit.
+
+The robot knows, at every time step ``t`` and for every unit ``k``, its *shape* (its 12 nodes in
+its own unit frame, :mod:`simdata.frames`; recognised or true) and whether it grips (Pattern-1
+valve on, Pattern-2 off: :func:`grip_from_valves`).  Units are joined node to node: the top
+triangle (A2^2, B2^2, C2^2 = :data:`simdata.robot.TOP`) of unit ``k`` coincides with the bottom
+triangle (A1^1, B1^1, C1^1 = :data:`simdata.robot.BOTTOM`) of unit ``k + 1``.
+
+Chain rule, per step ``t >= 1`` (poses at ``t = 0`` are given):
+
+1. **Anchors**: units gripping at both ``t - 1`` and ``t`` are assumed not to slip; their world
+   poses stay those of ``t - 1``.  A unit that only *starts* gripping at ``t`` is placed by the
+   chain at ``t`` and held from ``t + 1`` on.
+   ``anchor="longest"`` (default) holds only the anchor with the longest current grip streak
+   (ties: the previous step's anchor, else the lowest index) and propagates every other unit
+   from it; ``anchor="nearest"`` holds every anchor and propagates each other unit from its
+   nearest anchor along the chain (ties: the longer streak).
+   If no unit grips at both steps, the previous step's anchor unit is held (assumed not to move)
+   and a debug message is logged (``OdometryResult.held`` is False there).
+2. **Propagation** through the shared joint triangles, by Kabsch (3 points, exact for consistent
+   shapes): forward, unit ``k + 1``'s pose is the rigid fit of its bottom-triangle *shape* nodes
+   onto unit ``k``'s top nodes in the world; backward, unit ``k - 1``'s pose is the fit of its
+   top-triangle shape nodes onto unit ``k``'s bottom nodes in the world.
+
+A pose ``(R, t)`` maps unit-frame points to the world, ``x_world = R x_unit + t``
+(:func:`simdata.frames.to_world`).
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import NamedTuple
+
+import numpy as np
+
+from simdata import frames
+from simdata.robot import BOTTOM, TOP
+
+from .metrics import umeyama
+
+logger = logging.getLogger(__name__)
+
+_TOP = np.asarray(TOP, dtype=np.int64)
+_BOTTOM = np.asarray(BOTTOM, dtype=np.int64)
+
+
+class OdometryResult(NamedTuple):
+    """World poses of every unit at every step.
+
+    Attributes
+    ----------
+    R : (T, U, 3, 3) float
+        Rotation unit frame -> world.
+    t : (T, U, 3) float
+        Unit-frame origin (node centroid of the shape) in the world, m.
+    nodes : (T, U, 12, 3) float
+        World node positions ``R shape + t``, m.
+    anchor : (T,) int
+        The unit held fixed at each step (under ``anchor="nearest"``: the longest-gripping of
+        the held units); ``-1`` at ``t = 0`` (given poses).
+    held : (T,) bool
+        Whether the anchor really gripped at both ``t - 1`` and ``t`` (False: fallback).
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    nodes: np.ndarray
+    anchor: np.ndarray
+    held: np.ndarray
+
+
+def grip_from_valves(valves: np.ndarray, threshold: float = 0.5) -> np.ndarray:
+    """Grip state from valve commands: Pattern 1 on and Pattern 2 off.
+
+    Parameters
+    ----------
+    valves : (T, U, 2) float or bool
+        Column 0 Pattern 1 (grip), column 1 Pattern 2 (extend), as in :mod:`simdata.gait`.
+    threshold : float
+        A valve is on above this.
+
+    Returns
+    -------
+    (T, U) bool
+    """
+    v = np.asarray(valves, dtype=float)
+    return (v[..., 0] > threshold) & ~(v[..., 1] > threshold)
+
+
+def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid least-squares fit ``dst ~ R src + t`` (proper rotation; :func:`mapping.metrics.umeyama`).
+
+    Parameters
+    ----------
+    src, dst : (n, 3) float
+        Corresponding points, n >= 3 and not collinear for a unique answer.
+
+    Returns
+    -------
+    R : (3, 3) float
+    t : (3,) float
+    """
+    return umeyama(src, dst)
+
+
+def _place_forward(shape_next: np.ndarray, world_nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pose of unit k+1 from unit k's world nodes (its top triangle = k+1's bottom)."""
+    return kabsch(shape_next[_BOTTOM], world_nodes[_TOP])
+
+
+def _place_backward(shape_prev: np.ndarray, world_nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pose of unit k-1 from unit k's world nodes (its bottom triangle = k-1's top)."""
+    return kabsch(shape_prev[_TOP], world_nodes[_BOTTOM])
+
+
+def chain_poses(shapes: np.ndarray, anchors: dict[int, tuple[np.ndarray, np.ndarray]], owner: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Poses of all units of one step from fixed anchor poses, propagated along the chain.
+
+    Parameters
+    ----------
+    shapes : (U, 12, 3) float
+        Unit shapes in their unit frames, m.
+    anchors : dict int -> (R (3, 3), t (3,))
+        Units whose world pose is fixed.
+    owner : (U,) int, optional
+        For each unit, the anchor it is propagated from (default: the nearest anchor, ties to the
+        lower index).  Every unit between a unit and its owner must have the same owner.
+
+    Returns
+    -------
+    R : (U, 3, 3) float
+    t : (U, 3) float
+    """
+    U = len(shapes)
+    keys = np.array(sorted(anchors), dtype=np.int64)
+    if len(keys) == 0:
+        raise ValueError("chain_poses needs at least one anchor")
+    if owner is None:
+        owner = keys[np.argmin(np.abs(np.arange(U)[:, None] - keys[None, :]), axis=1)]
+    R = np.zeros((U, 3, 3))
+    t = np.zeros((U, 3))
+    for a in keys:
+        Ra, ta = anchors[int(a)]
+        R[a], t[a] = Ra, ta
+        w = frames.to_world(shapes[a], Ra, ta)
+        k = a
+        while k + 1 < U and owner[k + 1] == a and (k + 1) not in anchors:
+            R[k + 1], t[k + 1] = _place_forward(shapes[k + 1], w)
+            w = frames.to_world(shapes[k + 1], R[k + 1], t[k + 1])
+            k += 1
+        w = frames.to_world(shapes[a], Ra, ta)
+        k = a
+        while k - 1 >= 0 and owner[k - 1] == a and (k - 1) not in anchors:
+            R[k - 1], t[k - 1] = _place_backward(shapes[k - 1], w)
+            w = frames.to_world(shapes[k - 1], R[k - 1], t[k - 1])
+            k -= 1
+    return R, t
+
+
+def run_odometry(shapes: np.ndarray, grip: np.ndarray, R0: np.ndarray, t0: np.ndarray, anchor: str = "longest"
+                 ) -> OdometryResult:
+    """Dead-reckon the world poses of all units from shapes and grip states.
+
+    Parameters
+    ----------
+    shapes : (T, U, 12, 3) float
+        Unit shapes in their unit frames (:func:`simdata.frames.to_unit_frame`), m.
+    grip : (T, U) bool
+        Grip state (:func:`grip_from_valves`).
+    R0 : (U, 3, 3) float
+        Unit rotations at ``t = 0`` (unit frame -> world).
+    t0 : (U, 3) float
+        Unit origins at ``t = 0``, m.
+    anchor : {"longest", "nearest"}
+        Anchor rule (module docstring).
+
+    Returns
+    -------
+    OdometryResult
+    """
+    shapes = np.asarray(shapes, dtype=float)
+    grip = np.asarray(grip, dtype=bool)
+    if shapes.ndim != 4 or shapes.shape[2:] != (12, 3):
+        raise ValueError(f"shapes must be (T, U, 12, 3), got {shapes.shape}")
+    T, U = shapes.shape[:2]
+    if grip.shape != (T, U):
+        raise ValueError(f"grip must be {(T, U)}, got {grip.shape}")
+    if anchor not in ("longest", "nearest"):
+        raise ValueError(f"unknown anchor rule {anchor!r}; use 'longest' or 'nearest'")
+    R = np.zeros((T, U, 3, 3))
+    t = np.zeros((T, U, 3))
+    R[0] = np.asarray(R0, dtype=float)
+    t[0] = np.asarray(t0, dtype=float)
+    anchors_out = np.full(T, -1, dtype=np.int64)
+    held_out = np.zeros(T, dtype=bool)
+    streak = grip[0].astype(np.int64)
+    prev_anchor = int(np.argmax(streak)) if streak.any() else 0
+    n_fallback = 0
+    for k in range(1, T):
+        held = grip[k] & grip[k - 1]
+        streak = np.where(grip[k], streak + 1, 0)
+        if held.any():
+            cand = np.flatnonzero(held)
+            best = cand[streak[cand] == streak[cand].max()]
+            main = prev_anchor if prev_anchor in best else int(best[0])
+            if anchor == "longest":
+                fixed = [main]
+                owner = np.full(U, main)
+            else:
+                fixed = [int(c) for c in cand]
+                dist = np.abs(np.arange(U)[:, None] - cand[None, :])
+                # nearest anchor; ties broken by the longer streak, then the lower index
+                score = dist * (10 * (T + 1)) - streak[cand][None, :]
+                owner = cand[np.argmin(score, axis=1)]
+            held_out[k] = True
+        else:
+            main = prev_anchor
+            fixed = [main]
+            owner = np.full(U, main)
+            n_fallback += 1
+            logger.debug("odometry step %d: no unit grips at both t-1 and t; holding unit %d", k, main)
+        R[k], t[k] = chain_poses(shapes[k], {a: (R[k - 1, a], t[k - 1, a]) for a in fixed}, owner)
+        anchors_out[k] = main
+        prev_anchor = main
+    if n_fallback:
+        logger.info("odometry: %d of %d steps had no continuously gripping unit (held the previous anchor)",
+                    n_fallback, T - 1)
+    nodes = frames.to_world(shapes, R, t)
+    return OdometryResult(R=R, t=t, nodes=nodes, anchor=anchors_out, held=held_out)
+
+
+def robot_centroid(nodes: np.ndarray) -> np.ndarray:
+    """Centroid of all nodes of all units per step: ``(T, U, 12, 3)`` -> ``(T, 3)``, m."""
+    return np.asarray(nodes, dtype=float).mean(axis=(-3, -2))
+
+
+def unit_centroids(nodes: np.ndarray) -> np.ndarray:
+    """Node centroid of every unit: ``(T, U, 12, 3)`` -> ``(T, U, 3)``, m."""
+    return np.asarray(nodes, dtype=float).mean(axis=-2)
