@@ -66,6 +66,78 @@ def _locomotion(args) -> int:
     return 0
 
 
+def _generate(args) -> int:
+    from tqdm import tqdm
+
+    from .dataset import DatasetError
+    from .generate import ConfigError, GenerateConfig, generate_dataset
+
+    cli = {"episodes": args.episodes, "worlds": args.worlds, "seed": args.seed, "duration": args.duration,
+           "rate": args.rate, "sensor": args.sensor}
+    try:
+        if args.config:
+            config = GenerateConfig.from_file(args.config, **cli)
+        else:
+            config = GenerateConfig(**{k: v for k, v in cli.items() if v is not None})
+    except (ConfigError, TypeError) as exc:
+        print(f"simdata generate: error: {exc}", file=sys.stderr)
+        return 2
+    bar = tqdm(total=config.episodes, desc="generate", unit="episode", disable=args.no_progress)
+    frames = [0]
+
+    def progress(entry):
+        frames[0] += entry["n_frames"]
+        bar.set_postfix_str(f"{frames[0] / config.rate:.0f} sim-s")
+        bar.update()
+
+    try:
+        info = generate_dataset(args.out, config, workers=args.workers, backend=args.backend, progress=progress)
+    except (ConfigError, DatasetError) as exc:
+        bar.close()
+        print(f"simdata generate: error: {exc}", file=sys.stderr)
+        return 2
+    bar.close()
+    n = len(info["episodes"])
+    print(f"wrote {n} episodes ({sum(e['n_frames'] for e in info['episodes'])} frames, "
+          f"{len(info.get('replaced', []))} diverged and replaced) to {args.out}")
+    return 0
+
+
+def _inspect(args) -> int:
+    from .dataset import DatasetError, inspect_dataset
+
+    try:
+        report = inspect_dataset(args.dir, verify_checksums=not args.no_checksums)
+    except DatasetError as exc:
+        print(f"simdata inspect: error: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps(report, indent=1, default=str) if args.json else _summary(report))
+    return 0
+
+
+def _summary(report: dict) -> str:
+    lines = [f"{k}: {v}" for k, v in report.items() if not isinstance(v, dict)]
+    for k, v in report.items():
+        if isinstance(v, dict):
+            lines.append(f"{k}:")
+            for kk, vv in v.items():
+                lines.append(f"  {kk}: {vv}")
+    return "\n".join(lines)
+
+
+def _render(args) -> int:
+    from .dataset import DatasetError
+    from .render import render_episode
+
+    try:
+        path = render_episode(args.dir, args.episode, args.out)
+    except (DatasetError, KeyError, ValueError) as exc:
+        print(f"simdata render: error: {exc}", file=sys.stderr)
+        return 1
+    print(f"wrote {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="simdata", description="Soft tensegrity robot simulation and data.")
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
@@ -84,12 +156,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-video", action="store_true", help="skip the MP4s")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_locomotion)
+    p = sub.add_parser("generate", help="generate a dataset of crawling episodes in random worlds")
+    p.add_argument("--out", type=Path, required=True, help="dataset folder (resumed if it exists)")
+    p.add_argument("--episodes", type=int, help="number of episodes (default 8)")
+    p.add_argument("--worlds", help="comma-separated world types, e.g. cave,pipe,channel")
+    p.add_argument("--seed", type=int, help="master seed (default 0)")
+    p.add_argument("--workers", type=int, default=1, help="parallel workers")
+    p.add_argument("--duration", type=float, help="recorded seconds per episode (default 20)")
+    p.add_argument("--rate", type=float, help="sensor rate, Hz (default 50)")
+    p.add_argument("--sensor", choices=["clean", "default", "harsh"], help="sensor model level")
+    p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--config", type=Path, help="YAML/JSON/TOML file with GenerateConfig options")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_generate)
+    p = sub.add_parser("inspect", help="summarise and validate a dataset")
+    p.add_argument("dir", type=Path)
+    p.add_argument("--json", action="store_true", help="print the full report as JSON")
+    p.add_argument("--no-checksums", action="store_true", help="skip sha256 verification")
+    p.set_defaults(func=_inspect)
+    p = sub.add_parser("render", help="render a recorded episode to MP4")
+    p.add_argument("dir", type=Path)
+    p.add_argument("--episode", type=int, required=True)
+    p.add_argument("--out", type=Path, required=True)
+    p.set_defaults(func=_render)
     return parser
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("OpenGL").setLevel(logging.WARNING)  # PyOpenGL (MuJoCo's EGL binding) is chatty
     return args.func(args)
 
 

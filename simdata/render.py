@@ -95,4 +95,59 @@ def camera_for(heading: np.ndarray) -> dict:
     return {"azimuth": az - 120.0, "elevation": -35.0, "distance": 1.0}
 
 
-__all__ = ["VideoWriter", "style_scene", "camera_for"]
+__all__ = ["VideoWriter", "style_scene", "camera_for", "render_episode"]
+
+
+def _min_rotation_quat(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of the smallest rotation taking direction a to direction b."""
+    a = a / np.linalg.norm(a)
+    b = b / np.linalg.norm(b)
+    c = float(a @ b)
+    if c < -1.0 + 1e-12:  # opposite: any perpendicular axis
+        axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        axis /= np.linalg.norm(axis)
+        return np.array([0.0, *axis])
+    q = np.array([1.0 + c, *np.cross(a, b)])
+    return q / np.linalg.norm(q)
+
+
+def render_episode(root, index: int, out, width: int = 480, height: int = 360, fps: float = 25.0,
+                   every: int = 2) -> Path:
+    """Render a recorded episode to MP4 from its file alone (world and robot rebuilt from attrs).
+
+    Each strut body is placed from its two recorded nodes (the roll about the strut's own axis is
+    not recorded, so a bumper pad may appear turned about its strut).
+    """
+    from . import dataset, worlds
+    from .robot import RobotConfig, build_spec, index_model, rest_nodes_world
+    from .sim import placement
+    import dataclasses as _dc
+
+    from . import t6
+
+    ds = dataset.Dataset(root)
+    ep = ds.load(index, ["nodes/world"])
+    attrs = ep["attrs"]
+    world = worlds.world_from_dict(attrs["world"])
+    fields = {f.name for f in _dc.fields(RobotConfig)}
+    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in attrs["robot"].items() if k in fields}
+    config = RobotConfig(**kw)
+    origin, rotation = placement(world, config)
+    model = build_spec(config, world, origin, rotation).compile()
+    data = mujoco.MjData(model)
+    idx = index_model(model, config.n_units)
+    rest = rest_nodes_world(config.n_units) @ rotation.T + origin
+    X = ep["nodes/world"].astype(float)
+    adr = model.jnt_qposadr[model.body_jntadr[idx.strut_bodies]]  # (n, 6)
+    heading = world.start_pose().heading
+    with VideoWriter(model, out, width, height, fps, **camera_for(heading)) as vw:
+        for f in range(0, len(X), every):
+            for k in range(config.n_units):
+                for s, (a, b) in enumerate(t6.STRUTS):
+                    q0 = adr[k, s]
+                    data.qpos[q0:q0 + 3] = 0.5 * (X[f, k, a] + X[f, k, b])
+                    data.qpos[q0 + 3:q0 + 7] = _min_rotation_quat(rest[k, b] - rest[k, a], X[f, k, b] - X[f, k, a])
+            mujoco.mj_kinematics(model, data)
+            mujoco.mj_tendon(model, data)
+            vw.frame(data, X[f].reshape(-1, 3).mean(axis=0))
+    return Path(out)

@@ -802,7 +802,7 @@ def _assemble_tube(name: str, params: dict, seed: int, s: np.ndarray, pts: np.nd
                   arclength=s, radius=radius, tangents=tangents, normals=normals,
                   binormals=binormals, rings=rings, floor_z=floor_z, wall_height=None,
                   tiles=Tiles(prisms=prisms, box_pos=bp, box_quat=bq, box_size=bs))
-    logger.info("world %s (seed %d): tube %.2f m, %d rings x %d, %d tiles, radius %.3f-%.3f m",
+    logger.debug("world %s (seed %d): tube %.2f m, %d rings x %d, %d tiles, radius %.3f-%.3f m",
                 name, seed, world.length, n, m, world.n_tiles, radius.min(), radius.max())
     return world
 
@@ -872,7 +872,7 @@ def _assemble_open(name: str, params: dict, seed: int, s: np.ndarray, pts: np.nd
                   arclength=s, radius=np.asarray(half, dtype=float), tangents=tangents,
                   normals=normals, binormals=binormals, rings=None, floor_z=0.0,
                   wall_height=wall_height, tiles=tiles)
-    logger.info("world %s (seed %d): open passage %.2f m, %d wall boxes, half-spacing %.3f m",
+    logger.debug("world %s (seed %d): open passage %.2f m, %d wall boxes, half-spacing %.3f m",
                 name, seed, world.length, world.n_tiles, float(np.mean(half)))
     return world
 
