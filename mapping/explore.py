@@ -1,0 +1,364 @@
+"""``mapping explore``: crawl into a world, recognise shapes, dead-reckon, map by touch, score, report.
+
+Stages (each also run on oracle inputs, so an error can be attributed to one of them):
+
+1. **Simulation** (``simdata.sim``): the robot crawls with six bumpers per unit (all waist nodes,
+   so the whole cross-section is touched) on the travelling wave (ΔT 0.6 s, Δt 0.2 s) until its
+   centroid has travelled ``travel`` m or ``max_time`` s have passed; the thread lengths go
+   through the default sensor model (``simdata.sensors``) at 50 Hz.
+2. **Recognition** (``recog``): the streaming recogniser turns each frame's readings and valve
+   commands into the five unit shapes.
+3. **Odometry** (:mod:`mapping.odometry`): gripping units are assumed not to slip; poses are
+   chained through the joint triangles from the known start pose.
+4. **Contact surface** (:mod:`mapping.contacts`): the waist nodes of gripping units, pushed out by
+   the bumper reach, one point per node and grip episode, normals toward the body axis.
+5. **Reconstruction** (:mod:`mapping.reconstruct`): Poisson surface (headline) and a swept tube.
+6. **Scoring** (:mod:`mapping.metrics`) against the true wall cropped to the stretch passed.
+
+Modes: ``estimated`` runs 2-5 on the robot's own signals; ``oracle`` maps MuJoCo's true wall
+contacts along the true trajectory.  ``metrics.json["attribution"]`` always holds: recognition
+error, odometry with true shapes, the surface from true node positions, and MuJoCo's contacts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+EXPLORE_WORLDS = ("cave", "pipe", "channel", "bend", "vertical")
+MODES = ("estimated", "oracle")
+
+
+class ExploreError(ValueError):
+    """Bad arguments to an exploration run (raised before any simulation)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ExploreConfig:
+    """One exploration run.
+
+    Attributes
+    ----------
+    world : str
+    seed : int
+    length : float
+        Centre-line length of the world, m.
+    travel : float or None
+        Stop after the centroid has travelled this far, m (default ``length - 1.0``).
+    max_time : float
+        Simulated time limit, s.
+    mode : str
+        ``estimated`` or ``oracle``.
+    model : str or None
+        Recogniser run/model directory (default: the shipped model).
+    period, delay : float
+        Gait ΔT and Δt, s.
+    rate : float
+        Sensor rate, Hz.
+    sensor : str
+        Sensor level.
+    video : bool
+    """
+
+    world: str = "cave"
+    seed: int = 0
+    length: float = 3.0
+    travel: float | None = None
+    max_time: float = 400.0
+    mode: str = "estimated"
+    model: str | None = None
+    period: float = 0.6
+    delay: float = 0.2
+    rate: float = 50.0
+    sensor: str = "default"
+    video: bool = True
+
+    def __post_init__(self):
+        if self.world not in EXPLORE_WORLDS:
+            raise ExploreError(f"unknown world {self.world!r}; choose from {', '.join(EXPLORE_WORLDS)}")
+        if self.mode not in MODES:
+            raise ExploreError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ExploreError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if not 1.2 <= self.length <= 10.0:
+            raise ExploreError(f"length must be 1.2-10 m, got {self.length}")
+        if self.travel is not None and not 0.05 <= self.travel <= self.length:
+            raise ExploreError(f"travel must be 0.05 m to the world length, got {self.travel}")
+        if not 1.0 <= self.max_time <= 7200:
+            raise ExploreError(f"max_time must be 1-7200 s, got {self.max_time}")
+        if self.model is not None and not Path(self.model).exists():
+            raise ExploreError(f"{self.model}: model not found")
+
+    @property
+    def target_travel(self) -> float:
+        return self.travel if self.travel is not None else max(0.1, self.length - 1.0)
+
+
+def _world(config: ExploreConfig):
+    from simdata import worlds
+
+    name = "channel" if config.world == "bend" else config.world
+    params = {"vertical": {"length": config.length}, "channel": {}, "cave": {"length": config.length},
+              "pipe": {"length": config.length}}[name]
+    if name == "channel":
+        arc = max(config.length - 0.75 - 0.3, 0.3)
+        params = {"spacing": 0.21, "bend_radius": 0.55, "angle_deg": min(180.0, np.degrees(arc / 0.55))}
+    return worlds.make_world(name, seed=config.seed, **params)
+
+
+def load_recognizer(model: str | None):
+    """The streaming recogniser of a run or model directory, or of the shipped default model."""
+    import recog
+
+    if model is None:
+        net, meta = recog.load_default()
+    else:
+        p = Path(model)
+        p = p / "model" if (p / "model" / "model.json").exists() else p
+        net, meta = recog.load_model(p)
+    return recog.ShapeRecognizer(net, n_units=5), meta
+
+
+def simulate(config: ExploreConfig, world, progress: Callable[[float], None] | None = None, video_path=None) -> dict:
+    """Crawl and record; returns arrays (time-major) and the true contacts."""
+    from simdata import frames
+    from simdata.gait import TravellingWave
+    from simdata.robot import VERTICAL_BUMPERS, RobotConfig
+    from simdata.sensors import sensor_model
+    from simdata.sim import Simulation
+
+    rconf = RobotConfig(bumper_nodes=VERTICAL_BUMPERS)
+    sim = Simulation(world, TravellingWave(rconf.n_units, config.period, config.delay, reverse=True), rconf)
+    writer = None
+    if video_path is not None:
+        from simdata.render import VideoWriter, camera_for
+
+        writer = VideoWriter(sim.model, video_path, **camera_for(sim._start.heading))
+    dt = 1.0 / config.rate
+    frame_every = int(round(config.rate))  # one video frame per simulated second
+    rec = {k: [] for k in ("time", "lengths", "valves", "nodes", "R", "t")}
+    cpos, cnorm, cstep, cunit = [], [], [], []
+    i = 0
+    while True:
+        X = sim.nodes()
+        R, t = frames.unit_pose(X)
+        rec["time"].append(sim.time)
+        rec["lengths"].append(sim.thread_lengths())
+        rec["valves"].append(sim.robot.valves.copy())
+        rec["nodes"].append(X)
+        rec["R"].append(R)
+        rec["t"].append(t)
+        c = sim.contacts()
+        keep = c["force"] > 0.05
+        cpos.append(c["pos"][keep])
+        cnorm.append(c["normal"][keep])
+        cstep.append(np.full(int(keep.sum()), i))
+        cunit.append(c["unit"][keep])
+        if writer is not None and i % frame_every == 0:
+            writer.frame(sim.data, sim.centroid())
+        travelled = sim.progress() - sim.start_progress if i % 25 == 0 else None
+        if travelled is not None and progress:
+            progress(travelled)
+        if (travelled is not None and travelled >= config.target_travel) or sim.time >= config.max_time:
+            break
+        sim.advance(dt)
+        i += 1
+    if writer is not None:
+        writer.close()
+    out = {k: np.array(v) for k, v in rec.items()}
+    out["readings"] = sensor_model(config.sensor).apply(out["lengths"], config.rate,
+                                                        np.random.default_rng([config.seed, 7]))
+    out["shapes_true"] = np.einsum("tkji,tknj->tkni", out["R"], out["nodes"] - out["t"][..., None, :])
+    out["contact_points"] = np.concatenate(cpos)
+    out["contact_normals"] = np.concatenate(cnorm)
+    out["contact_step"] = np.concatenate(cstep)
+    out["contact_unit"] = np.concatenate(cunit)
+    out["bumper_config"] = rconf
+    return out
+
+
+def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] | None = None) -> dict:
+    """Run every stage and write ``metrics.json``, meshes, MP4 and ``report.html`` into ``out``."""
+    from mapping import contacts as C
+    from mapping import evaluate as E
+    from mapping import odometry as O
+    from mapping import reconstruct as RC
+    from mapping.report import write_report
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    timings = {}
+    recognizer, meta = (None, {}) if config.mode == "oracle" and config.model is None else load_recognizer(config.model)
+    world = _world(config)
+    t0 = time.perf_counter()
+    rec = simulate(config, world, progress=(lambda d: progress("simulate", d)) if progress else None,
+                   video_path=out / "explore.mp4" if config.video else None)
+    timings["simulate_s"] = time.perf_counter() - t0
+    T = len(rec["time"])
+    cycle = max(1, int(round(5 * config.period * config.rate)))
+    traj_true = _cycle_mean(rec["nodes"].reshape(T, -1, 3).mean(axis=1), cycle)
+    grip = O.grip_from_valves(rec["valves"])
+    reach = C.node_reach(rec["bumper_config"])
+
+    t0 = time.perf_counter()
+    shapes_est = None
+    if recognizer is not None:
+        recognizer.reset()
+        shapes_est = np.stack([recognizer.step(rec["readings"][k], rec["valves"][k]) for k in range(T)])
+    timings["recognise_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+
+    def surface(nodes):
+        cloud = C.contacts_from_nodes(nodes, grip, reach=reach)
+        return cloud
+
+    def reconstruct(cloud, traj):
+        centre, _ = RC.smooth_centerline(traj, spacing=0.02, sigma=0.04)
+        mesh = RC.poisson_surface(cloud.points, cloud.normals, depth=8, trim_quantile=0.1, max_distance=0.03)
+        tube = RC.fit_tube(cloud.points, centre, cross_section="bins")
+        return mesh, tube
+
+    results = {}
+    runs = []
+
+    def score(name, cloud, traj_est):
+        mesh, tube = reconstruct(cloud, traj_est)
+        run = E.evaluate_run(name, world, mesh, points=cloud.points, traj_est=traj_est, traj_true=traj_true,
+                             s_range=E.passed_range(world, rec["contact_points"], traj_true))
+        tube_run = E.evaluate_run(name + " (tube)", world, tube.mesh, points=cloud.points, traj_est=traj_est,
+                                  traj_true=traj_true, tube=tube, s_range=run["s_range"])
+        run["profile"] = tube_run["profile"]
+        for k in ("radius_mae", "radius_rmse", "centerline_mean", "centerline_max"):
+            if k in tube_run["metrics"]:
+                run["metrics"][k] = tube_run["metrics"][k]
+        return run, tube_run, mesh, tube
+
+    true_cloud = C.oracle_contacts(rec["contact_points"], rec["contact_normals"], axis_points=traj_true,
+                                   step=rec["contact_step"], unit=rec["contact_unit"])
+    oracle_run, oracle_tube, oracle_mesh, _ = score("oracle contacts", true_cloud, traj_true)
+    results["oracle"] = oracle_run["metrics"]
+    nodes_cloud = surface(rec["nodes"])
+    tn_run, _, _, _ = score("true nodes", nodes_cloud, traj_true)
+    results["true_nodes"] = tn_run["metrics"]
+    odo_true = O.run_odometry(rec["shapes_true"], grip, rec["R"][0], rec["t"][0])
+    results["odometry_true_shapes"] = E.M.score_trajectory(
+        _cycle_mean(odo_true.nodes.reshape(T, -1, 3).mean(axis=1), cycle), traj_true)
+    if shapes_est is not None:
+        err = np.linalg.norm(shapes_est - rec["shapes_true"], axis=-1)
+        results["recognition"] = {"mean_mm": 1000 * float(err.mean()), "median_mm": 1000 * float(np.median(err)),
+                                  "p95_mm": 1000 * float(np.percentile(err, 95))}
+        odo = O.run_odometry(shapes_est, grip, rec["R"][0], rec["t"][0])
+        traj_est = _cycle_mean(odo.nodes.reshape(T, -1, 3).mean(axis=1), cycle)
+        est_run, est_tube, est_mesh, est_tubemodel = score("estimated", surface(odo.nodes), traj_est)
+        results["estimated"] = est_run["metrics"]
+    timings["map_and_score_s"] = time.perf_counter() - t0
+
+    if config.mode == "oracle":
+        head, head_tube, head_mesh, head_cloud = oracle_run, oracle_tube, oracle_mesh, true_cloud
+    else:
+        head, head_tube, head_mesh, head_cloud = est_run, est_tube, est_mesh, surface(odo.nodes)
+    m = head["metrics"]
+    path_length = float(np.sum(np.linalg.norm(np.diff(traj_true, axis=0), axis=1)))
+    metrics = {
+        "mode": config.mode, "world": config.world, "seed": config.seed,
+        "accuracy_mm": 1000 * m["accuracy"], "completeness_mm": 1000 * m["completeness"],
+        "chamfer_l1_mm": 1000 * m["chamfer_l1"],
+        "fscore": {"5": m["fscore_5mm"], "10": m["fscore_10mm"], "20": m["fscore_20mm"]},
+        "p95_mm": 1000 * m.get("p95", float("nan")),
+        "ate_mm": 1000 * m.get("ate", 0.0), "drift_pct": m.get("drift_pct", 0.0),
+        "path_length_m": path_length, "progress_m": float(world.nearest_centerline(traj_true[-1:]).s[0]
+                                                         - world.nearest_centerline(traj_true[:1]).s[0]),
+        "simulated_s": float(rec["time"][-1]), "n_frames": int(T), "n_contact_points": int(len(head_cloud)),
+        "radius_mae_mm": 1000 * head["metrics"].get("radius_mae", float("nan")),
+        "tube": {"chamfer_l1_mm": 1000 * head_tube["metrics"]["chamfer_l1"],
+                 "fscore": {"5": head_tube["metrics"]["fscore_5mm"], "10": head_tube["metrics"]["fscore_10mm"],
+                            "20": head_tube["metrics"]["fscore_20mm"]}},
+        "attribution": _si_to_mm(results),
+        "model": meta.get("extra", {}).get("name") if meta else None,
+        "timings_s": timings,
+        "mapping_s_per_m": timings["map_and_score_s"] / max(path_length, 1e-6),
+    }
+    RC.export_mesh(head_mesh, out / "reconstruction_poisson.ply")
+    RC.export_mesh(head_tube.get("recon") or head_mesh, out / "reconstruction_tube.ply")
+    RC.export_mesh(head["truth"], out / "truth_crop.ply")
+    RC.export_points(head_cloud.points, out / "contacts.ply", head_cloud.normals)
+    prof = head.get("profile") or {}
+    np.savez_compressed(out / "trajectory.npz", time=rec["time"], true=traj_true,
+                        estimated=head["traj_est"] if head["traj_est"] is not None else traj_true,
+                        **{f"profile_{k}": np.asarray(v) for k, v in prof.items()})
+    _write_json(out / "metrics.json", metrics)
+    head["metrics"] = {**head["metrics"], "mode": config.mode}
+    write_report(out, [head], title=f"Mapping by touch: {config.world} seed {config.seed} ({config.mode})")
+    return metrics
+
+
+def _cycle_mean(traj: np.ndarray, n: int) -> np.ndarray:
+    """Centred moving average over one gait cycle, ``(T, 3)``: removes the body's in-cycle surge.
+
+    Inside a cycle the centroid moves back and forth by a few mm; summing that would inflate the
+    path length (and shrink the drift percentage) several times over.
+    """
+    if n <= 1 or len(traj) < 2:
+        return traj
+    pad = np.concatenate([np.repeat(traj[:1], n // 2, 0), traj, np.repeat(traj[-1:], n - 1 - n // 2, 0)])
+    c = np.cumsum(np.concatenate([np.zeros((1, 3)), pad]), axis=0)
+    return (c[n:] - c[:-n]) / n
+
+
+def _si_to_mm(d):
+    """Attribution metrics: lengths in m -> mm keys; fractions as they are."""
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out[k] = _si_to_mm(v)
+        elif k.endswith("_mm") or "pct" in k or "fscore" in k or "precision" in k or "recall" in k:
+            out[k] = v
+        elif isinstance(v, float):
+            out[k + "_mm"] = 1000 * v
+        else:
+            out[k] = v
+    return out
+
+
+def _write_json(path: Path, doc: dict) -> None:
+    import os
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(fd, "w") as fh:
+        json.dump(doc, fh, indent=1, default=float)
+    os.replace(tmp, path)
+
+
+def load_run(directory) -> dict:
+    """Rebuild a report run from an ``explore`` output folder (for ``mapping report``)."""
+    import trimesh
+
+    d = Path(directory)
+    if not (d / "metrics.json").is_file():
+        raise ExploreError(f"{d}: no metrics.json (not a mapping explore output)")
+    metrics = json.loads((d / "metrics.json").read_text())
+    z = np.load(d / "trajectory.npz")
+    prof = {k[len("profile_"):]: z[k] for k in z.files if k.startswith("profile_")}
+    si = {"accuracy": metrics["accuracy_mm"] / 1000, "completeness": metrics["completeness_mm"] / 1000,
+          "chamfer_l1": metrics["chamfer_l1_mm"] / 1000, "fscore_5mm": metrics["fscore"]["5"],
+          "fscore_10mm": metrics["fscore"]["10"], "fscore_20mm": metrics["fscore"]["20"],
+          "ate": metrics["ate_mm"] / 1000, "drift_pct": metrics["drift_pct"], "mode": metrics["mode"]}
+    pts = trimesh.load(d / "contacts.ply")
+    return {"name": f"{d.name}: {metrics['world']} seed {metrics['seed']} ({metrics['mode']})", "metrics": si,
+            "recon": trimesh.load(d / "reconstruction_poisson.ply", force="mesh"),
+            "truth": trimesh.load(d / "truth_crop.ply", force="mesh"),
+            "points": np.asarray(pts.vertices), "traj_est": z["estimated"], "traj_true": z["true"],
+            "profile": prof or None}
+
+
+__all__ = ["ExploreConfig", "load_run", "ExploreError", "explore", "simulate", "load_recognizer", "EXPLORE_WORLDS", "MODES"]
