@@ -249,14 +249,14 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
     nodes_cloud = surface(rec["nodes"])
     tn_run, _, _, _ = score("true nodes", nodes_cloud, traj_true)
     results["true_nodes"] = tn_run["metrics"]
-    odo_true = O.run_odometry(rec["shapes_true"], grip, rec["R"][0], rec["t"][0])
+    odo_true = O.run_odometry(rec["shapes_true"], grip, rec["R"][0], rec["t"][0], anchor="lsq")
     results["odometry_true_shapes"] = E.M.score_trajectory(
         _cycle_mean(odo_true.nodes.reshape(T, -1, 3).mean(axis=1), cycle), traj_true)
     if shapes_est is not None:
         err = np.linalg.norm(shapes_est - rec["shapes_true"], axis=-1)
         results["recognition"] = {"mean_mm": 1000 * float(err.mean()), "median_mm": 1000 * float(np.median(err)),
                                   "p95_mm": 1000 * float(np.percentile(err, 95))}
-        odo = O.run_odometry(shapes_est, grip, rec["R"][0], rec["t"][0])
+        odo = O.run_odometry(shapes_est, grip, rec["R"][0], rec["t"][0], anchor="lsq")
         traj_est = _cycle_mean(odo.nodes.reshape(T, -1, 3).mean(axis=1), cycle)
         est_run, est_tube, est_mesh, est_tubemodel = score("estimated", surface(odo.nodes), traj_est)
         results["estimated"] = est_run["metrics"]

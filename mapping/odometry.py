@@ -34,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 
 from simdata import frames
-from simdata.robot import BOTTOM, TOP
+from simdata.robot import BOTTOM, TOP, WAIST as WAIST_NODES
 
 from .metrics import umeyama
 
@@ -69,8 +69,8 @@ class OdometryResult(NamedTuple):
     held: np.ndarray
 
 
-def grip_from_valves(valves: np.ndarray, threshold: float = 0.5) -> np.ndarray:
-    """Grip state from valve commands: Pattern 1 on and Pattern 2 off.
+def grip_from_valves(valves: np.ndarray, threshold: float = 0.5, delay_steps: int = 0) -> np.ndarray:
+    """Grip state from valve commands: Pattern 1 on and Pattern 2 off (for ``delay_steps``).
 
     Parameters
     ----------
@@ -78,13 +78,22 @@ def grip_from_valves(valves: np.ndarray, threshold: float = 0.5) -> np.ndarray:
         Column 0 Pattern 1 (grip), column 1 Pattern 2 (extend), as in :mod:`simdata.gait`.
     threshold : float
         A valve is on above this.
+    delay_steps : int
+        A unit counts as gripping only once the command has held this many steps (the muscle
+        needs about one pressure time constant to press the wall; 0: at once).
 
     Returns
     -------
     (T, U) bool
     """
     v = np.asarray(valves, dtype=float)
-    return (v[..., 0] > threshold) & ~(v[..., 1] > threshold)
+    on = (v[..., 0] > threshold) & ~(v[..., 1] > threshold)
+    if delay_steps <= 0:
+        return on
+    run = np.zeros(on.shape, dtype=np.int64)
+    for k in range(len(on)):
+        run[k] = np.where(on[k], (run[k - 1] if k else 0) + 1, 0)
+    return run > delay_steps
 
 
 def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -158,8 +167,8 @@ def chain_poses(shapes: np.ndarray, anchors: dict[int, tuple[np.ndarray, np.ndar
     return R, t
 
 
-def run_odometry(shapes: np.ndarray, grip: np.ndarray, R0: np.ndarray, t0: np.ndarray, anchor: str = "longest"
-                 ) -> OdometryResult:
+def run_odometry(shapes: np.ndarray, grip: np.ndarray, R0: np.ndarray, t0: np.ndarray, anchor: str = "longest",
+                 contact_nodes=WAIST_NODES) -> OdometryResult:
     """Dead-reckon the world poses of all units from shapes and grip states.
 
     Parameters
@@ -174,6 +183,10 @@ def run_odometry(shapes: np.ndarray, grip: np.ndarray, R0: np.ndarray, t0: np.nd
         Unit origins at ``t = 0``, m.
     anchor : {"longest", "nearest"}
         Anchor rule (module docstring).
+    contact_nodes : sequence of int or None
+        Nodes of a gripping unit assumed not to slip (default: the six waist nodes, which carry
+        the bumpers): its pose is refitted each step so they stay put while its shape changes.
+        ``None`` holds the whole unit frame instead (exact only for rigid gripping units).
 
     Returns
     -------
@@ -186,8 +199,11 @@ def run_odometry(shapes: np.ndarray, grip: np.ndarray, R0: np.ndarray, t0: np.nd
     T, U = shapes.shape[:2]
     if grip.shape != (T, U):
         raise ValueError(f"grip must be {(T, U)}, got {grip.shape}")
-    if anchor not in ("longest", "nearest"):
-        raise ValueError(f"unknown anchor rule {anchor!r}; use 'longest' or 'nearest'")
+    if anchor not in ("longest", "nearest", "lsq"):
+        raise ValueError(f"unknown anchor rule {anchor!r}; use 'lsq', 'longest' or 'nearest'")
+    if anchor == "lsq":
+        return _odometry_lsq(shapes, grip, R0, t0, contact_nodes)
+    contact = None if contact_nodes is None else np.asarray(contact_nodes, dtype=np.int64)
     R = np.zeros((T, U, 3, 3))
     t = np.zeros((T, U, 3))
     R[0] = np.asarray(R0, dtype=float)
@@ -220,12 +236,53 @@ def run_odometry(shapes: np.ndarray, grip: np.ndarray, R0: np.ndarray, t0: np.nd
             owner = np.full(U, main)
             n_fallback += 1
             logger.debug("odometry step %d: no unit grips at both t-1 and t; holding unit %d", k, main)
-        R[k], t[k] = chain_poses(shapes[k], {a: (R[k - 1, a], t[k - 1, a]) for a in fixed}, owner)
+        anchors = {}
+        for a in fixed:
+            if contact_nodes is None:
+                anchors[a] = (R[k - 1, a], t[k - 1, a])
+            else:  # its wall-touching nodes stay where they were; the unit may deform around them
+                prev = frames.to_world(shapes[k - 1, a][contact], R[k - 1, a], t[k - 1, a])
+                anchors[a] = kabsch(shapes[k, a][contact], prev)
+        R[k], t[k] = chain_poses(shapes[k], anchors, owner)
         anchors_out[k] = main
         prev_anchor = main
     if n_fallback:
         logger.info("odometry: %d of %d steps had no continuously gripping unit (held the previous anchor)",
                     n_fallback, T - 1)
+    nodes = frames.to_world(shapes, R, t)
+    return OdometryResult(R=R, t=t, nodes=nodes, anchor=anchors_out, held=held_out)
+
+
+def _odometry_lsq(shapes, grip, R0, t0, contact_nodes) -> OdometryResult:
+    """Least-squares no-slip odometry: one rigid motion of the whole body per step.
+
+    The unit shapes fix the body's configuration up to a rigid motion (the chain through the
+    joint triangles is exact); that motion is the Kabsch fit that keeps the contact nodes of all
+    units gripping at both steps where they were.  Slip of one gripper is averaged with the
+    others instead of being inherited whole at an anchor hand-over.  With no gripping unit the
+    body keeps the previous step's motion of its centroid frame (zero velocity).
+    """
+    T, U = shapes.shape[:2]
+    contact = np.arange(12) if contact_nodes is None else np.asarray(contact_nodes, dtype=np.int64)
+    R = np.zeros((T, U, 3, 3))
+    t = np.zeros((T, U, 3))
+    R[0], t[0] = np.asarray(R0, dtype=float), np.asarray(t0, dtype=float)
+    world_prev = frames.to_world(shapes[0], R[0], t[0])
+    anchors_out = np.full(T, -1, dtype=np.int64)
+    held_out = np.zeros(T, dtype=bool)
+    for k in range(1, T):
+        Rl, tl = chain_poses(shapes[k], {0: (np.eye(3), np.zeros(3))})
+        local = frames.to_world(shapes[k], Rl, tl)
+        held = grip[k] & grip[k - 1]
+        units = np.flatnonzero(held) if held.any() else np.arange(U)
+        src = local[units][:, contact].reshape(-1, 3)
+        dst = world_prev[units][:, contact].reshape(-1, 3)
+        G, g = kabsch(src, dst)
+        R[k] = np.einsum("ij,ujk->uik", G, Rl)
+        t[k] = tl @ G.T + g
+        world_prev = frames.to_world(shapes[k], R[k], t[k])
+        held_out[k] = bool(held.any())
+        anchors_out[k] = int(units[0])
     nodes = frames.to_world(shapes, R, t)
     return OdometryResult(R=R, t=t, nodes=nodes, anchor=anchors_out, held=held_out)
 

@@ -288,7 +288,7 @@ def test_synthetic_crawl_is_consistent(crawl):
     assert np.abs(c[:, 1:]).max() > 0.005  # it bends
 
 
-@pytest.mark.parametrize("anchor", ["longest", "nearest"])
+@pytest.mark.parametrize("anchor", ["longest", "nearest", "lsq"])
 def test_odometry_exact_with_oracle_shapes(crawl, anchor):
     shapes, grip, R, t, nodes = crawl
     od = O.run_odometry(shapes, grip, R[0], t[0], anchor=anchor)
