@@ -63,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--length", type=float, default=3.0, help="centre-line length of the world, m")
     p.add_argument("--travel", type=float, help="stop after this much travel, m (default length - 1)")
-    p.add_argument("--max-time", type=float, default=400.0, help="simulated time limit, s")
+    p.add_argument("--max-time", type=float, default=500.0, help="simulated time limit, s")
     p.add_argument("--model", help="recogniser run or model folder (default: the shipped model)")
     p.add_argument("--mode", default="estimated", help="estimated or oracle")
     p.add_argument("--out", type=Path, required=True)

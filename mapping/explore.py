@@ -72,7 +72,7 @@ class ExploreConfig:
     seed: int = 0
     length: float = 3.0
     travel: float | None = None
-    max_time: float = 400.0
+    max_time: float = 500.0
     mode: str = "estimated"
     model: str | None = None
     period: float = 0.6
@@ -230,7 +230,10 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
     results = {}
     runs = []
 
+    stage_s = {}
+
     def score(name, cloud, traj_est):
+        t_start = time.perf_counter()
         mesh, tube = reconstruct(cloud, traj_est)
         run = E.evaluate_run(name, world, mesh, points=cloud.points, traj_est=traj_est, traj_true=traj_true,
                              s_range=E.passed_range(world, rec["contact_points"], traj_true))
@@ -240,10 +243,12 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
         for k in ("radius_mae", "radius_rmse", "centerline_mean", "centerline_max"):
             if k in tube_run["metrics"]:
                 run["metrics"][k] = tube_run["metrics"][k]
+        stage_s[name] = time.perf_counter() - t_start
         return run, tube_run, mesh, tube
 
-    true_cloud = C.oracle_contacts(rec["contact_points"], rec["contact_normals"], axis_points=traj_true,
-                                   step=rec["contact_step"], unit=rec["contact_unit"])
+    keep = _voxel_subsample(rec["contact_points"], ORACLE_VOXEL)  # every frame's contacts: thin them
+    true_cloud = C.oracle_contacts(rec["contact_points"][keep], rec["contact_normals"][keep], axis_points=traj_true,
+                                   step=rec["contact_step"][keep], unit=rec["contact_unit"][keep])
     oracle_run, oracle_tube, oracle_mesh, _ = score("oracle contacts", true_cloud, traj_true)
     results["oracle"] = oracle_run["metrics"]
     nodes_cloud = surface(rec["nodes"])
@@ -256,7 +261,9 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
         err = np.linalg.norm(shapes_est - rec["shapes_true"], axis=-1)
         results["recognition"] = {"mean_mm": 1000 * float(err.mean()), "median_mm": 1000 * float(np.median(err)),
                                   "p95_mm": 1000 * float(np.percentile(err, 95))}
+        t_odo = time.perf_counter()
         odo = O.run_odometry(shapes_est, grip, rec["R"][0], rec["t"][0], anchor="lsq")
+        timings["odometry_s"] = time.perf_counter() - t_odo
         traj_est = _cycle_mean(odo.nodes.reshape(T, -1, 3).mean(axis=1), cycle)
         est_run, est_tube, est_mesh, est_tubemodel = score("estimated", surface(odo.nodes), traj_est)
         results["estimated"] = est_run["metrics"]
@@ -275,8 +282,7 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
         "fscore": {"5": m["fscore_5mm"], "10": m["fscore_10mm"], "20": m["fscore_20mm"]},
         "p95_mm": 1000 * m.get("p95", float("nan")),
         "ate_mm": 1000 * m.get("ate", 0.0), "drift_pct": m.get("drift_pct", 0.0),
-        "path_length_m": path_length, "progress_m": float(world.nearest_centerline(traj_true[-1:]).s[0]
-                                                         - world.nearest_centerline(traj_true[:1]).s[0]),
+        "path_length_m": path_length, "progress_m": metrics_progress(world, traj_true),
         "simulated_s": float(rec["time"][-1]), "n_frames": int(T), "n_contact_points": int(len(head_cloud)),
         "radius_mae_mm": 1000 * head["metrics"].get("radius_mae", float("nan")),
         "tube": {"chamfer_l1_mm": 1000 * head_tube["metrics"]["chamfer_l1"],
@@ -285,7 +291,8 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
         "attribution": _si_to_mm(results),
         "model": meta.get("extra", {}).get("name") if meta else None,
         "timings_s": timings,
-        "mapping_s_per_m": timings["map_and_score_s"] / max(path_length, 1e-6),
+        "mapping_s_per_m": (stage_s["oracle contacts" if config.mode == "oracle" else "estimated"]
+                            + timings.get("odometry_s", 0.0)) / max(metrics_progress(world, traj_true), 1e-6),
     }
     RC.export_mesh(head_mesh, out / "reconstruction_poisson.ply")
     RC.export_mesh(head_tube.get("recon") or head_mesh, out / "reconstruction_tube.ply")
@@ -299,6 +306,24 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
     head["metrics"] = {**head["metrics"], "mode": config.mode}
     write_report(out, [head], title=f"Mapping by touch: {config.world} seed {config.seed} ({config.mode})")
     return metrics
+
+
+ORACLE_VOXEL = 0.002  # m
+
+
+def metrics_progress(world, traj) -> float:
+    """Distance travelled along the centre-line between the first and last sample, m."""
+    s = world.nearest_centerline(np.asarray(traj)[[0, -1]]).s
+    return float(s[1] - s[0])
+
+
+def _voxel_subsample(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Indices of one point per occupied voxel (the first), ``(k,) int``."""
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64)
+    key = np.floor(points / voxel).astype(np.int64)
+    _, first = np.unique(key, axis=0, return_index=True)
+    return np.sort(first)
 
 
 def _cycle_mean(traj: np.ndarray, n: int) -> np.ndarray:
