@@ -206,7 +206,10 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
     cycle = max(1, int(round(5 * config.period * config.rate)))
     traj_true = _cycle_mean(rec["nodes"].reshape(T, -1, 3).mean(axis=1), cycle)
     grip = O.grip_from_valves(rec["valves"])
-    reach = C.node_reach(rec["bumper_config"])
+    # The pad's effective reach along the unit's radial direction is less than its 25 mm at rest
+    # (struts tilt, the pad is round): calibrated so node-based points sit on MuJoCo's contacts
+    # (median signed wall distance 0 with true nodes in a cave).
+    reach = np.minimum(C.node_reach(rec["bumper_config"]), EFFECTIVE_PAD_REACH)
 
     t0 = time.perf_counter()
     shapes_est = None
@@ -218,8 +221,8 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
     t0 = time.perf_counter()
 
     def surface(nodes):
-        cloud = C.contacts_from_nodes(nodes, grip, reach=reach)
-        return cloud
+        cloud = C.contacts_from_nodes(nodes, grip, reach=reach, per_episode=False)
+        return cloud.subset(np.arange(0, len(cloud), 5))  # every 5th frame: 10 Hz of wall points
 
     def reconstruct(cloud, traj):
         centre, _ = RC.smooth_centerline(traj, spacing=0.02, sigma=0.04)
@@ -309,6 +312,7 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
 
 
 ORACLE_VOXEL = 0.002  # m
+EFFECTIVE_PAD_REACH = 0.0195  # m, see explore()
 
 
 def metrics_progress(world, traj) -> float:
