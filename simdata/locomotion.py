@@ -115,7 +115,7 @@ def plan(quick: bool = False, scenarios=SCENARIOS) -> list[Run]:
         runs.append(Run("vertical", "vertical_dT0.4", "vertical", pipe, 0.4, 0.2, 6.0 if quick else 20.0, six,
                         start_s=0.0))
     if "frequency" in scenarios:
-        periods = (0.4, 1.0, 2.0) if quick else PERIODS
+        periods = (0.2, 0.6, 2.0) if quick else PERIODS
         delays = (0.0, 0.2) if quick else DELAYS
         for dt in delays:
             for dT in periods:
