@@ -1,4 +1,5 @@
-# Set-up and entry points.  `make demo` runs the main job, `make test` the tests; both set up first.
+# Set-up and entry points.  `make demo` runs the main job (mapping explore), `make test` the tests;
+# both set up first.  `make statics` / `make locomotion` run the paper's static and locomotion studies.
 PY        ?= python3
 VENV      ?= .venv
 BIN        = $(VENV)/bin
@@ -6,7 +7,7 @@ OUT       ?= out
 APT_PKGS   = libusb-1.0-0 libgl1 libegl1 libosmesa6 libgl1-mesa-dri chromium
 STAMP      = $(VENV)/.installed
 
-.PHONY: setup system demo statics test clean
+.PHONY: setup system demo explore statics locomotion test clean
 
 setup: system $(STAMP)
 
@@ -29,10 +30,17 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[dev,ray]'
 	@touch $(STAMP)
 
-demo: setup statics
+# The main job: map a default cave by touch with the shipped recogniser -> out/explore/report.html
+demo: setup explore
+
+explore: setup
+	MUJOCO_GL=egl $(BIN)/mapping explore --world cave --seed 0 --out $(OUT)/explore
 
 statics: setup
 	$(BIN)/simdata statics --out $(OUT)/statics
+
+locomotion: setup
+	MUJOCO_GL=egl $(BIN)/simdata locomotion --out $(OUT)/locomotion
 
 test: setup
 	MUJOCO_GL=egl $(BIN)/python -m pytest -q
