@@ -88,8 +88,8 @@ class ExploreConfig:
             raise ExploreError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if not (isinstance(self.seed, int) and self.seed >= 0):
             raise ExploreError(f"seed must be a non-negative integer, got {self.seed!r}")
-        if not 1.2 <= self.length <= 10.0:
-            raise ExploreError(f"length must be 1.2-10 m, got {self.length}")
+        if not 1.5 <= self.length <= 10.0:  # >= twice the worlds' 0.75 m straight lead-in
+            raise ExploreError(f"length must be 1.5-10 m, got {self.length}")
         if self.travel is not None and not 0.05 <= self.travel <= self.length:
             raise ExploreError(f"travel must be 0.05 m to the world length, got {self.travel}")
         if not 1.0 <= self.max_time <= 7200:

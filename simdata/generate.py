@@ -123,8 +123,8 @@ class GenerateConfig:
             sensor_model(self.sensor)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-        if not (1.0 <= float(self.world_length) <= 10.0):
-            raise ConfigError(f"world_length must be 1-10 m, got {self.world_length!r}")
+        if not (1.5 <= float(self.world_length) <= 10.0):  # >= twice the 0.75 m straight lead-in
+            raise ConfigError(f"world_length must be 1.5-10 m, got {self.world_length!r}")
         limits = {"period": (0.2, 5.0), "delay": (0.0, 2.0), "supply_mpa": (0.1, 0.5), "bumper_friction": (0.05, 3.0),
                   "strut_friction": (0.05, 2.0), "rubber_scale": (0.5, 2.0), "gmax_scale": (0.5, 2.0),
                   "pressure_tau": (0.02, 2.0)}
