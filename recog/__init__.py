@@ -11,17 +11,42 @@ Modules
     :class:`MLPBaseline` (memoryless network, same interface and checkpoints).
 ``recog.bench``
     Streaming step timing (``python -m recog.bench``).
+``recog.default_model/``
+    The shipped trained ShapeLSTM (:func:`load_default`; how it was made: ``docs/training.md``).
 
 The model and its checkpoint format are described in ``docs/recognition.md``.  ``recog`` does not
 import ``training``; ``mapping`` uses only the names exported here.
 """
 
+import pathlib as _pathlib
+
 from .baselines import GeometricBaseline, MLPBaseline, MLPRecognizer, length_jacobian
 from .model import (FORMAT_NAME, FORMAT_VERSION, ModelConfig, ModelError, Normalizer, ShapeLSTM, ShapeModel,
                     ShapeRecognizer, load_model, save_model)
 
+DEFAULT_MODEL_DIR = _pathlib.Path(__file__).resolve().parent / "default_model"
+"""Directory of the shipped default model (``model.safetensors`` + ``model.json``)."""
+
+
+def load_default() -> ShapeModel:
+    """The shipped default shape model (a trained :class:`ShapeLSTM`), in eval mode, on the CPU.
+
+    Returns
+    -------
+    ShapeModel
+        Wrap it in :class:`ShapeRecognizer` for streaming use; its ``model.json`` (training run,
+        data, metrics) is ``load_model(DEFAULT_MODEL_DIR)[1]``.
+
+    Raises
+    ------
+    ModelError
+        The shipped files are missing or corrupt.
+    """
+    return load_model(DEFAULT_MODEL_DIR)[0]
+
+
 __all__ = [
-    "FORMAT_NAME", "FORMAT_VERSION", "GeometricBaseline", "MLPBaseline", "MLPRecognizer", "ModelConfig",
-    "ModelError", "Normalizer", "ShapeLSTM", "ShapeModel", "ShapeRecognizer", "length_jacobian", "load_model",
-    "save_model",
+    "DEFAULT_MODEL_DIR", "FORMAT_NAME", "FORMAT_VERSION", "GeometricBaseline", "MLPBaseline", "MLPRecognizer",
+    "ModelConfig", "ModelError", "Normalizer", "ShapeLSTM", "ShapeModel", "ShapeRecognizer", "length_jacobian",
+    "load_default", "load_model", "save_model",
 ]

@@ -1,0 +1,396 @@
+"""Training and evaluation (package ``training``): config, windows, loop, exact resume, DDP, eval, CLIs.
+
+Everything runs on tiny MuJoCo datasets (4 episodes of 1 s at 25 Hz) with tiny models (hidden 16),
+one torch thread, a few optimiser steps.
+"""
+
+import json
+import logging
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from recog import MLPBaseline, ModelError, ShapeLSTM, load_model
+from simdata.generate import GenerateConfig, generate_dataset
+from training import checkpoint as ckpt
+from training import data as tdata
+from training.config import ConfigError, TrainConfig
+from training.evaluate import evaluate
+from training.evaluate import main as eval_main
+from training.train import lr_at, read_metrics, train
+from training.train import main as train_main
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+# seed 28: episodes land in train (pipe, channel), val (cave) and test (pipe)
+TINY = dict(episodes=4, worlds=("cave", "pipe", "channel"), seed=28, duration=1.0, rate=25.0)
+# seed 5: all three episodes in train (exercises the validation fallback)
+TINY_NOVAL = dict(episodes=3, worlds=("cave", "pipe", "channel"), seed=5, duration=1.0, rate=25.0)
+SMALL = dict(window=10, stride=5, burn_in=2, batch_size=4, lr=1e-2, min_lr=1e-3, warmup_steps=3, eval_interval=5,
+             patience=0, threads=1, model={"hidden_size": 16})
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiny")
+    info = generate_dataset(root, GenerateConfig(**TINY), workers=1)
+    assert sorted({e["split"] for e in info["episodes"]}) == ["test", "train", "val"]
+    return root
+
+
+@pytest.fixture(scope="module")
+def tiny_noval(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiny_noval")
+    info = generate_dataset(root, GenerateConfig(**TINY_NOVAL), workers=1)
+    assert {e["split"] for e in info["episodes"]} == {"train"}
+    return root
+
+
+def cfg(data, **kw) -> TrainConfig:
+    return TrainConfig.from_dict({**SMALL, "data": str(data), **kw})
+
+
+@pytest.fixture(scope="module")
+def lstm_run(tiny, tmp_path_factory):
+    run = tmp_path_factory.mktemp("runs") / "lstm"
+    summary = train(cfg(tiny, max_steps=30), run, progress=False)
+    return run, summary
+
+
+@pytest.fixture(scope="module")
+def mlp_run(tiny, tmp_path_factory):
+    run = tmp_path_factory.mktemp("runs") / "mlp"
+    train(cfg(tiny, kind="mlp", max_steps=15, burn_in=0, model={"hidden_size": 16, "num_layers": 1}), run,
+          progress=False)
+    return run
+
+
+# ------------------------------------------------------------------------------------------ config
+def test_config_files_round_trip(tmp_path):
+    c = TrainConfig(data="x", lr=1e-3, model={"hidden_size": 32, "neighbour_valves": True})
+    assert c.model.hidden_size == 32 and c.model.neighbour_valves
+    (tmp_path / "c.json").write_text(json.dumps(c.to_dict()))
+    assert TrainConfig.from_file(tmp_path / "c.json") == c
+    (tmp_path / "c.yaml").write_text("lr: 0.001\ndata: x\nmodel:\n  hidden_size: 32\n  neighbour_valves: true\n")
+    assert TrainConfig.from_file(tmp_path / "c.yaml") == c
+    (tmp_path / "c.toml").write_text('lr = 0.001\ndata = "x"\n[model]\nhidden_size = 32\nneighbour_valves = true\n')
+    assert TrainConfig.from_file(tmp_path / "c.toml") == c
+    # overrides merge into the nested model block
+    d = TrainConfig.from_file(tmp_path / "c.yaml", lr=None, model={"hidden_size": 8})
+    assert d.model.hidden_size == 8 and d.model.neighbour_valves and d.lr == 1e-3
+    c.save(tmp_path / "saved.json")
+    assert TrainConfig.from_file(tmp_path / "saved.json") == c
+    assert c.differences(c.replace(lr=2e-3, device="cpu")) == ["lr"]
+
+
+def test_shipped_configs_load():
+    for name in ("recog_default.yaml", "mlp_default.yaml"):
+        c = TrainConfig.from_file(ROOT / "configs" / name)
+        assert c.kind in ("lstm", "mlp")
+
+
+@pytest.mark.parametrize("text, field", [
+    ("lr: -1", "lr"), ("batch_size: 0", "batch_size"), ("kind: gru", "kind"), ("window: 10\nburn_in: 10", "burn_in"),
+    ("betas: [0.9]", "betas"), ("device: tpu", "device"), ("model:\n  hidden_size: 0", "hidden_size"),
+    ("model:\n  hiden_size: 8", "hiden_size"), ("learning_rate: 0.1", "learning_rate"), ("stride: 2.5", "stride"),
+    ("random_starts: 3", "random_starts"), ("reading_noise: 0.3", "reading_noise"), ("lr: [", "cannot parse"),
+])
+def test_bad_config_is_one_line_naming_the_field(tmp_path, text, field):
+    p = tmp_path / "bad.yaml"
+    p.write_text(text + "\n")
+    with pytest.raises(ConfigError) as exc:
+        TrainConfig.from_file(p)
+    msg = str(exc.value)
+    assert field in msg and "\n" not in msg and str(p) in msg
+
+
+def test_bad_config_fails_before_heavy_work(tiny, tmp_path, monkeypatch, capsys):
+    import training.train as tt
+
+    def boom(*a, **k):
+        raise AssertionError("data was loaded before the config was checked")
+
+    monkeypatch.setattr(tt, "train_val", boom)
+    (tmp_path / "bad.yaml").write_text("lr: -1\n")
+    run = tmp_path / "run"
+    assert train_main(["--data", str(tiny), "--out", str(run), "--config", str(tmp_path / "bad.yaml")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("recog-train: error:") and "TrainConfig.lr" in err and len(err.splitlines()) == 1
+    assert not run.exists()
+    # a missing dataset is caught before any work as well
+    assert train_main(["--data", str(tmp_path / "nope"), "--out", str(run)]) == 2
+    assert "info.json" in capsys.readouterr().err and not run.exists()
+    # resuming a run that does not exist
+    assert train_main(["--data", str(tiny), "--out", str(run), "--resume"]) == 2
+    assert "no run to resume" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------- data, windows
+def test_windows_and_random_starts():
+    w = tdata.Windows([25, 9, 40], window=10, stride=5)
+    assert len(w) == 4 + 0 + 7
+    assert np.array_equal(w.base[:4], [0, 5, 10, 15]) and w.base[4] == 34
+    for epoch in range(3):
+        s = w.starts(epoch, seed=1, random_starts=True)
+        assert np.all(s >= w.base) and np.all(s <= w.last) and np.all(s - w.base < 5)
+        ep = w.episode
+        ends = np.array([25, 34, 74])
+        assert np.all(s + 10 <= ends[ep])
+    assert np.array_equal(w.starts(2, 1, True), w.starts(2, 1, True))
+    assert not np.array_equal(w.starts(1, 1, True), w.starts(2, 1, True))
+    assert np.array_equal(w.starts(1, 1, False), w.base)
+
+
+def test_sampler_shards_are_the_single_process_batch_and_resume():
+    one = tdata.WindowSampler(23, 6, seed=3)
+    two = [tdata.WindowSampler(23, 6, seed=3, rank=r, world_size=2) for r in range(2)]
+    seen = []
+    for _ in range(9):  # crosses epochs (3 batches per epoch)
+        e, b = one.next()
+        parts = [s.next() for s in two]
+        assert all(p[0] == e for p in parts)
+        assert sorted(np.concatenate([p[1] for p in parts])) == sorted(b)
+        seen.append(b)
+    assert len(set(np.concatenate(seen[:3]))) == 18  # an epoch draws distinct windows
+    state = one.state_dict()
+    again = tdata.WindowSampler(23, 6, seed=3)
+    again.load_state_dict(json.loads(json.dumps(state)))
+    assert np.array_equal(again.next()[1], one.next()[1])
+    with pytest.raises(ValueError, match="batch_size"):
+        tdata.WindowSampler(5, 6, seed=0)
+    with pytest.raises(ValueError, match="multiple"):
+        tdata.WindowSampler(23, 5, seed=0, world_size=2)
+
+
+def test_load_split_and_normaliser_from_train_only(tiny):
+    train_set, val_set = tdata.train_val(tiny)
+    assert train_set.n_episodes == 2 and val_set.n_episodes == 1 and train_set.readings.dtype == np.float32
+    assert train_set.readings.shape == (50, 5, 24) and train_set.shapes.shape == (50, 5, 12, 3)
+    norm = tdata.fit_normalizer(train_set)
+    np.testing.assert_allclose(norm.shape_mean, train_set.shapes.reshape(-1, 12, 3).mean(0), rtol=1e-5, atol=1e-7)
+    r, v, s = tdata.gather(train_set, np.array([0, 3]), 10)
+    assert r.shape == (2, 10, 5, 24) and v.shape == (2, 10, 5, 2) and s.shape == (2, 10, 5, 12, 3)
+    np.testing.assert_array_equal(r[1].numpy(), train_set.readings[3:13])
+
+
+def test_sensor_resampler_is_a_seeded_function_of_the_epoch(tiny):
+    from simdata.sensors import SENSOR_LEVELS
+
+    train_set, _ = tdata.train_val(tiny, with_lengths=True)
+    rs = tdata.SensorResampler(train_set, "default", 25.0, seed=3, every=2)
+    try:
+        a0, a1, a2 = rs.readings(0).copy(), rs.readings(1).copy(), rs.readings(2).copy()
+        assert np.array_equal(a0, a1) and not np.array_equal(a0, a2)  # one draw per 2 epochs
+        assert a0.shape == train_set.readings.shape and a0.dtype == np.float32
+        # the same draw again from a fresh resampler (as after --resume)
+        rs2 = tdata.SensorResampler(train_set, "default", 25.0, seed=3, every=2)
+        assert np.array_equal(rs2.readings(2), a2)
+        rs2.close()
+        # statistically like the recorded readings: within the sensing range, close to the true lengths
+        assert a0.min() >= 0.05 - 1e-7 and np.abs(a0 - np.maximum(train_set.lengths, 0.05)).mean() < 2e-3
+    finally:
+        rs.close()
+    clean = tdata.SensorResampler(train_set, "clean", 25.0, seed=0)
+    want = SENSOR_LEVELS["clean"].apply(train_set.lengths, 25.0, None)
+    np.testing.assert_allclose(clean.readings(0), want, atol=1e-7)
+    clean.close()
+
+
+def test_empty_val_split_falls_back_to_held_out_episodes(tiny_noval, caplog, tmp_path):
+    with caplog.at_level(logging.WARNING, logger="training.data"):
+        train_set, val_set = tdata.train_val(tiny_noval)
+    assert "no validation episodes" in caplog.text
+    assert train_set.n_episodes == 2 and val_set.n_episodes == 1
+    assert not set(train_set.indices) & set(val_set.indices)
+    summary = train(cfg(tiny_noval, max_steps=5), tmp_path / "run", progress=False)
+    assert summary["val_episodes"] == 1 and "held-out" in summary["val_split"]
+
+
+# ------------------------------------------------------------------------------------------ training
+def test_tiny_training_lowers_val_loss(lstm_run):
+    run, summary = lstm_run
+    rows = read_metrics(run / "metrics.csv")
+    assert [r["step"] for r in rows] == [5, 10, 15, 20, 25, 30]
+    assert rows[-1]["val_loss"] < 0.7 * rows[0]["val_loss"]
+    assert rows[-1]["val_mean_mm"] < rows[0]["val_mean_mm"]
+    assert all(r["samples_per_s"] > 0 for r in rows)
+    model, meta = load_model(run / "model")
+    assert isinstance(model, ShapeLSTM) and model.config.hidden_size == 16
+    assert meta["extra"]["step"] == summary["best_step"]
+    assert (run / "curves.png").stat().st_size > 1000
+    assert json.loads((run / "config.json").read_text())["model"]["hidden_size"] == 16
+    assert summary["step"] == 30 and summary["stopped"] == "max_steps 30"
+    assert len(ckpt.list_checkpoints(run)) == 2  # the newest two are kept
+    # the normaliser is the training split's
+    train_set, _ = tdata.train_val(json.loads((run / "config.json").read_text())["data"])
+    assert model.normalizer.allclose(tdata.fit_normalizer(train_set), rtol=1e-5)
+
+
+def test_schedule_warmup_then_cosine():
+    c = TrainConfig(lr=1.0, min_lr=0.1, warmup_steps=10, max_steps=110)
+    assert lr_at(0, c) == pytest.approx(0.1) and lr_at(9, c) == pytest.approx(1.0)
+    assert lr_at(60, c) == pytest.approx(0.55) and lr_at(110, c) == pytest.approx(0.1)
+
+
+def test_resume_is_bit_exact(tiny, tmp_path):
+    # dropout, reading noise and re-drawn sensor readings are random: all must come back exactly
+    c = cfg(tiny, max_steps=16, reading_noise=2e-4, resample_sensor="default",
+            model={"hidden_size": 16, "num_layers": 2, "dropout": 0.2})
+    train(c, tmp_path / "straight", progress=False)
+    half = train(c, tmp_path / "resumed", stop_after=7, progress=False)
+    assert half["step"] == 7 and half["stopped"] == "stop_after"
+    assert ckpt.list_checkpoints(tmp_path / "resumed")[-1] == 7
+    train(c, tmp_path / "resumed", resume=True, progress=False)
+    a, ma = ckpt.load_checkpoint(tmp_path / "straight")
+    b, mb = ckpt.load_checkpoint(tmp_path / "resumed")
+    assert ma["step"] == mb["step"] == 16 and sorted(a) == sorted(b)
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    ra, rb = read_metrics(tmp_path / "straight" / "metrics.csv"), read_metrics(tmp_path / "resumed" / "metrics.csv")
+    for x, y in zip(ra, rb, strict=True):
+        for key in ("step", "train_loss", "val_loss", "val_mean_mm", "lr"):
+            assert x[key] == y[key], key
+    wa, _ = load_model(tmp_path / "straight" / "model")
+    wb, _ = load_model(tmp_path / "resumed" / "model")
+    for (k, x), (_, y) in zip(wa.state_dict().items(), wb.state_dict().items()):
+        assert torch.equal(x, y), k
+
+
+def test_corrupt_or_mismatched_checkpoint_fails_clearly(tiny, tmp_path, capsys):
+    run = tmp_path / "run"
+    args = ["--data", str(tiny), "--out", str(run), "--window", "10", "--stride", "5", "--burn-in", "2",
+            "--batch-size", "4", "--hidden", "16", "--threads", "1", "--eval-interval", "5", "--no-progress"]
+    assert train_main(args + ["--max-steps", "10", "--stop-after", "5"]) == 0
+    capsys.readouterr()
+    # a new run over an existing one
+    assert train_main(args + ["--max-steps", "10"]) == 2
+    assert "--resume" in capsys.readouterr().err
+    # changed settings on --resume
+    assert train_main(args + ["--max-steps", "10", "--resume", "--lr", "0.5"]) == 2
+    assert "changed settings (lr)" in capsys.readouterr().err
+    # a flipped byte in the tensors
+    t_path, j_path = ckpt.checkpoint_paths(run, 5)
+    good = t_path.read_bytes()
+    bad = bytearray(good)
+    bad[len(bad) // 2] ^= 0xFF
+    t_path.write_bytes(bytes(bad))
+    assert train_main(args + ["--max-steps", "10", "--resume"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "checksum mismatch" in err and str(t_path) in err and len(err.splitlines()) == 1
+    with pytest.raises(ModelError):
+        ckpt.load_checkpoint(run)
+    t_path.write_bytes(good)
+    # truncated JSON record
+    text = j_path.read_text()
+    j_path.write_text(text[: len(text) // 2])
+    assert train_main(args + ["--max-steps", "10", "--resume"]) == 2
+    assert "not valid JSON" in capsys.readouterr().err
+    j_path.write_text(text)
+    # a checkpoint of another model (hidden 8) dropped into this run
+    other = tmp_path / "other"
+    train(cfg(tiny, max_steps=10, model={"hidden_size": 8}), other, stop_after=5, progress=False)
+    for src, dst in zip(ckpt.checkpoint_paths(other, 5), ckpt.checkpoint_paths(run, 5)):
+        shutil.copy(src, dst)
+    assert train_main(args + ["--max-steps", "10", "--resume"]) == 2
+    assert "model.hidden_size" in capsys.readouterr().err
+    # a corrupt shipped model fails evaluation cleanly
+    model_dir = tmp_path / "model"
+    shutil.copytree(run / "model", model_dir)
+    w = model_dir / "model.safetensors"
+    w.write_bytes(w.read_bytes()[:-10])
+    assert eval_main(["--model", str(model_dir), "--data", str(tiny), "--out", str(tmp_path / "ev"),
+                      "--geo-frames", "0", "--levels", "", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("recog-eval: error:") and "model.safetensors" in err and len(err.splitlines()) == 1
+
+
+# ---------------------------------------------------------------------------------------- evaluation
+REQUIRED = ("mean_mm", "median_mm", "p95_mm")
+
+
+def test_evaluation_writes_metrics_and_plots(tiny, lstm_run, mlp_run, tmp_path):
+    run, _ = lstm_run
+    out = tmp_path / "eval"
+    doc = evaluate(run, tiny, out, mlp_path=mlp_run, geo_frames=10, geo_segment=5, geo_burn_in=3,
+                   geo_slack_frames=5, progress=False)
+    on_disk = json.loads((out / "metrics.json").read_text())
+    assert on_disk["n_frames"] == doc["n_frames"] == 10 and on_disk["n_frames_all"] == 25
+    for m in ("model", "geometric", "mlp"):
+        assert all(isinstance(on_disk[m][k], float) and on_disk[m][k] >= 0 for k in REQUIRED), m
+    assert set(on_disk["vs_sensor"]) == {"recorded", "clean", "default", "harsh"}
+    assert set(on_disk["per_world"]) == {"pipe"} and len(on_disk["per_node"]) == 12
+    assert {"with_slack", "without_slack", "by_count", "fraction_unit_frames_with_slack"} <= set(on_disk["slack"])
+    assert on_disk["over_time"]["frames"][0] == 25 and on_disk["mlp_source"] == "given"
+    assert set(on_disk["targets"]) and set(on_disk["improvement"]) >= {"overall", "with_slack"}
+    for name in ("error_cdf", "per_node", "per_world", "over_time", "vs_slack", "vs_sensor"):
+        assert (out / f"{name}.png").stat().st_size > 1000, name
+    # clean readings: the geometric baseline is (nearly) exact
+    assert on_disk["vs_sensor"]["clean"]["geometric"]["mean_mm"] < on_disk["vs_sensor"]["harsh"]["geometric"]["mean_mm"]
+
+
+def test_evaluation_trains_a_quick_mlp_when_none_is_given(tiny, lstm_run, tmp_path, monkeypatch):
+    import training.evaluate as te
+
+    monkeypatch.setitem(te.QUICK_MLP, "max_steps", 3)
+    monkeypatch.setitem(te.QUICK_MLP, "eval_interval", 3)
+    doc = evaluate(lstm_run[0], tiny, tmp_path / "eval", geo_frames=0, levels=(), max_frames=10, progress=False)
+    assert doc["mlp_source"].startswith("quick") and doc["n_frames_all"] == 10 and "geometric" not in doc
+    model, _ = load_model(tmp_path / "eval" / "mlp_quick" / "model")
+    assert isinstance(model, MLPBaseline)
+
+
+# ------------------------------------------------------------------------------------- CLI and DDP
+def _script(name: str) -> str:
+    path = pathlib.Path(sys.executable).parent / name
+    if not path.exists():
+        pytest.skip(f"{name} not installed (pip install -e . --no-deps)")
+    return str(path)
+
+
+def test_cli_entry_points(tiny, lstm_run, mlp_run, tmp_path):
+    r = subprocess.run([_script("recog-eval"), "--model", str(lstm_run[0]), "--data", str(tiny), "--out",
+                        str(tmp_path / "ev"), "--mlp", str(mlp_run), "--geo-frames", "5", "--geo-segment", "5",
+                        "--levels", "clean", "--no-progress"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "LSTM" in r.stdout and (tmp_path / "ev" / "metrics.json").is_file()
+    r = subprocess.run([_script("recog-train"), "--data", str(tiny), "--out", str(tmp_path / "r"), "--lr", "-1"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "TrainConfig.lr" in r.stderr
+
+
+def test_ddp_two_cpu_processes(tiny, tmp_path):
+    run = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--standalone", "-m", "training.train",
+           "--data", str(tiny), "--out", str(run), "--window", "10", "--stride", "5", "--burn-in", "2",
+           "--batch-size", "4", "--hidden", "16", "--max-steps", "6", "--eval-interval", "3", "--device", "cpu",
+           "--no-progress"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=ROOT, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["world_size"] == 2 and summary["step"] == 6
+    assert [row["step"] for row in read_metrics(run / "metrics.csv")] == [3, 6]
+    # the two shards of each batch make up the single-process batch: same training, up to rounding
+    single = tmp_path / "single"
+    train(cfg(tiny, max_steps=6, eval_interval=3, lr=TrainConfig.lr, min_lr=TrainConfig.min_lr,
+              warmup_steps=TrainConfig.warmup_steps, device="cpu"), single, progress=False)
+    a, _ = ckpt.load_checkpoint(run)
+    b, _ = ckpt.load_checkpoint(single)
+    for k in a:
+        if k.startswith("model."):
+            torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-6)
+    model, _ = load_model(run / "model")
+    assert isinstance(model, ShapeLSTM)

@@ -1,0 +1,607 @@
+"""Evaluate a trained shape recogniser against the geometric and MLP baselines on a dataset split.
+
+    recog-eval --model RUN --data DIR --out DIR [--split test] [--max-frames N] [--mlp RUN]
+               [--geo-frames 1500] [--levels clean,default,harsh] [--seed 0]
+
+Node error = Euclidean distance between predicted and true node (``nodes/unit``), in mm, pooled
+over every frame, unit and node evaluated.  Every learned model runs over whole episodes from a
+fresh state (``ShapeRecognizer.predict``, equal to streaming ``step``).
+
+The geometric baseline (:class:`recog.GeometricBaseline`, ~1-2 ms per unit and frame) runs on a
+subsample: per episode, evenly spaced segments of ``geo_segment`` (50) scored frames, each
+preceded by ``geo_burn_in`` (25) unscored frames that it streams from the rest shape (as after a
+``reset()`` on the robot), ``geo_frames`` (1500) scored frames in all.  The side-by-side table
+(``model``, ``geometric``, ``mlp`` in ``metrics.json``) is over exactly these frames for all three
+methods; ``all_frames`` has the learned models over every frame.  Slack threads are rare, so the
+slack comparison adds segments ending at slack frames (up to ``geo_slack_frames``, 300).
+
+A thread is slack in a frame when its reading is within 0.5 mm of the natural length 0.05 m.
+The sensor sweep re-applies ``simdata.sensors`` levels (clean / default / harsh) to the TRUE
+lengths ``thread/length`` of the split with seeded noise (``default_rng([seed, episode, level])``)
+and evaluates every method on each; ``recorded`` is the split's own readings.
+
+The MLP baseline is ``--mlp RUN`` (a run directory or model directory of a trained MLP); without
+it a quick one is trained on the same dataset's train split (:data:`QUICK_MLP`, about a minute on
+two CPU cores; weaker than a fully trained MLP, so pass ``--mlp`` for the reported comparison).
+
+Writes ``OUT/metrics.json`` and PNGs: ``error_cdf``, ``per_node``, ``per_world``, ``over_time``,
+``vs_slack``, ``vs_sensor``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import pathlib
+import sys
+import time
+
+import numpy as np
+import torch
+
+from recog import GeometricBaseline, ModelError, ShapeModel, ShapeRecognizer, load_model
+from simdata import t6
+from simdata.dataset import Dataset, DatasetError
+from simdata.params import GEOMETRY
+from simdata.sensors import SENSOR_LEVELS
+
+from .config import ConfigError, TrainConfig
+from .data import SplitData, load_split
+
+log = logging.getLogger(__name__)
+
+SLACK_TOL = 0.5e-3
+"""A reading within this distance of the natural length means a slack thread, m."""
+LEVELS = ("clean", "default", "harsh")
+QUICK_MLP = {"kind": "mlp", "model": {"hidden_size": 256, "num_layers": 2}, "window": 20, "stride": 10,
+             "burn_in": 0, "batch_size": 64, "lr": 2e-3, "min_lr": 1e-4, "warmup_steps": 100, "max_steps": 1500,
+             "eval_interval": 250, "patience": 0, "random_starts": True}
+"""Settings of the MLP trained when ``--mlp`` is not given."""
+TARGETS = {"mean_mm": 1.3, "p95_mm": 4.0, "improvement": 0.30}
+
+
+# ============================================================================ models and errors
+def resolve_model_dir(path) -> pathlib.Path:
+    """A checkpoint directory: ``path`` itself (holding model.json) or ``path/model`` (a run)."""
+    p = pathlib.Path(path)
+    if (p / "model.json").is_file() or not (p / "model").is_dir():
+        return p
+    return p / "model"
+
+
+def load_recognizer(path) -> tuple[ShapeModel, dict]:
+    """:func:`recog.load_model` of a model or run directory (ModelError if unusable)."""
+    return load_model(resolve_model_dir(path))
+
+
+def predict_split(model: ShapeModel, readings: np.ndarray, split: SplitData, threads: int | None = None) -> np.ndarray:
+    """Shapes of every frame, each episode from a fresh state.
+
+    Parameters
+    ----------
+    model : ShapeModel
+    readings : (N, U, 24) float
+        Readings of the split's frames (its own, or re-noised), m.
+    split : SplitData
+
+    Returns
+    -------
+    (N, U, 12, 3) float32
+    """
+    U = split.readings.shape[1]
+    rec = ShapeRecognizer(model, n_units=U)
+    out = np.empty(split.shapes.shape, np.float32)
+    for e in range(split.n_episodes):
+        s = slice(int(split.starts[e]), int(split.starts[e + 1]))
+        out[s] = rec.predict(readings[s], split.valves[s])
+    return out
+
+
+def node_errors_mm(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """(..., 12, 3) predictions and truth, m -> (..., 12) Euclidean node errors, mm."""
+    return np.linalg.norm(np.asarray(pred, np.float64) - np.asarray(true, np.float64), axis=-1) * 1e3
+
+
+def summarise(err) -> dict:
+    """``mean_mm``, ``median_mm``, ``p95_mm``, ``max_mm`` and ``n`` of a set of node errors (NaN ignored)."""
+    e = np.asarray(err, np.float64).ravel()
+    e = e[np.isfinite(e)]
+    if e.size == 0:
+        return {"mean_mm": None, "median_mm": None, "p95_mm": None, "max_mm": None, "n": 0}
+    return {"mean_mm": float(e.mean()), "median_mm": float(np.median(e)), "p95_mm": float(np.percentile(e, 95)),
+            "max_mm": float(e.max()), "n": int(e.size)}
+
+
+def slack_counts(readings: np.ndarray, l0: float = GEOMETRY.natural_length) -> np.ndarray:
+    """(N, U, 24) readings, m -> (N, U) number of slack threads (reading within 0.5 mm of l0)."""
+    return np.count_nonzero(np.abs(np.asarray(readings, np.float64) - l0) <= SLACK_TOL, axis=-1)
+
+
+# ============================================================================ geometric subsample
+def uniform_segments(lengths, total_frames: int, seg: int, burn_in: int) -> list[tuple[int, int, int]]:
+    """Evenly spaced scored segments ``(episode, start, stop)`` summing to about ``total_frames``."""
+    E = len(lengths)
+    if E == 0 or total_frames <= 0:
+        return []
+    per_ep = max(1, int(round(total_frames / (seg * E))))
+    out = []
+    for e, T in enumerate(lengths):
+        T = int(T)
+        s_len = min(seg, T)
+        lo, hi = min(burn_in, T - s_len), T - s_len
+        # segment i starts at the middle of the i-th of per_ep equal parts of [lo, hi]
+        starts = np.unique((lo + (hi - lo) * (np.arange(per_ep) + 0.5) / per_ep).round().astype(int))
+        last = 0
+        for s in starts:
+            s = max(int(s), last)
+            if s + s_len <= T:
+                out.append((e, s, s + s_len))
+                last = s + s_len
+    return out
+
+
+def slack_segments(slack_any: np.ndarray, split: SplitData, exclude: np.ndarray, budget: int) -> list[tuple[int, int, int]]:
+    """Scored segments covering runs of frames where some unit has a slack thread (not in ``exclude``).
+
+    Parameters
+    ----------
+    slack_any : (N,) bool
+        Frame has at least one slack thread (any unit).
+    exclude : (N,) bool
+        Frames already scored.
+    budget : int
+        Maximal scored frames (runs are taken evenly over the split when there are more).
+    """
+    want = slack_any & ~exclude
+    runs = []
+    for e in range(split.n_episodes):
+        a, b = int(split.starts[e]), int(split.starts[e + 1])
+        w = want[a:b]
+        k = 0
+        while k < len(w):
+            if w[k]:
+                j = k
+                while j < len(w) and w[j]:
+                    j += 1
+                runs.append((e, k, j))
+                k = j
+            else:
+                k += 1
+    total = sum(j - k for _, k, j in runs)
+    if total > budget and runs:
+        keep = np.linspace(0, len(runs) - 1, max(1, int(len(runs) * budget / total))).round().astype(int)
+        runs = [runs[i] for i in np.unique(keep)]
+    return runs
+
+
+def run_geometric(readings: np.ndarray, split: SplitData, segments, burn_in: int, progress: bool = False,
+                  desc: str = "geometric") -> tuple[np.ndarray, float]:
+    """The geometric baseline on scored segments, each streamed from the rest shape after a burn-in.
+
+    Returns
+    -------
+    pred : (N, U, 12, 3) float64
+        NaN outside the scored frames.
+    seconds_per_unit_frame : float
+        Solve time per unit and streamed frame.
+    """
+    U = split.readings.shape[1]
+    geo = GeometricBaseline(n_units=U)
+    pred = np.full(split.shapes.shape, np.nan)
+    n_steps = sum(min(burn_in, s) + (b - s) for _, s, b in segments)
+    from tqdm import tqdm
+
+    bar = tqdm(total=n_steps, desc=desc, unit="frame", disable=not progress, leave=False)
+    t0, steps = time.perf_counter(), 0
+    for e, s, b in segments:
+        off = int(split.starts[e])
+        geo.reset()
+        for k in range(max(0, s - burn_in), b):
+            p = geo.step(np.asarray(readings[off + k], np.float64), split.valves[off + k])
+            if k >= s:
+                pred[off + k] = p
+            steps += 1
+            bar.update()
+    bar.close()
+    dt = time.perf_counter() - t0
+    return pred, (dt / (steps * U) if steps else float("nan"))
+
+
+# ================================================================================ the evaluation
+def readings_at_level(split: SplitData, level: str, rate: float, seed: int) -> np.ndarray:
+    """Readings of the split re-made from its true lengths with a named sensor level (seeded per episode)."""
+    if split.lengths is None:
+        raise ValueError("the split was loaded without thread/length")
+    model = SENSOR_LEVELS[level]
+    out = np.empty_like(split.lengths)
+    for e in range(split.n_episodes):
+        s = slice(int(split.starts[e]), int(split.starts[e + 1]))
+        rng = np.random.default_rng([int(seed), int(split.indices[e]), LEVELS.index(level)])
+        out[s] = model.apply(split.lengths[s], rate, rng)
+    return out
+
+
+def truncate(split: SplitData, max_frames: int | None) -> SplitData:
+    """The first ``ceil(max_frames / E)`` frames of every episode (all worlds stay represented)."""
+    if not max_frames or split.n_frames <= max_frames:
+        return split
+    per = max(1, math.ceil(max_frames / split.n_episodes))
+    parts, idx, worlds = [], [], []
+    for e in range(split.n_episodes):
+        p = split.episode(e)
+        parts.append({k: v[:per] for k, v in p.items()})
+    from .data import _concat
+
+    return _concat(parts, split.indices, split.worlds, split.name)
+
+
+def quick_mlp(data, out: pathlib.Path, progress: bool) -> pathlib.Path:
+    """Train (or reuse) the quick MLP baseline in ``out/mlp_quick``; returns its model directory."""
+    from .train import train
+
+    run = out / "mlp_quick"
+    try:
+        load_model(run / "model")
+        if (run / "summary.json").is_file():
+            log.info("reusing the quick MLP baseline in %s", run)
+            return run / "model"
+    except ModelError:
+        pass
+    if run.exists():
+        import shutil
+
+        shutil.rmtree(run)
+    settings = {**QUICK_MLP, "data": str(data)}
+    ds = Dataset(data)
+    lengths = [int(e["n_frames"]) for e in ds.episodes("train")]
+    if not ds.episodes("val") and len(lengths) >= 2:  # training.data.train_val holds some out
+        lengths = lengths[:len(lengths) - max(1, math.ceil(0.1 * len(lengths)))]
+    elif not ds.episodes("val") and lengths:
+        lengths = [int(round(0.8 * lengths[0]))]
+    if lengths:  # small datasets: shorter windows and batches so that there is something to train on
+        settings["window"] = max(2, min(settings["window"], min(lengths)))
+        settings["stride"] = max(1, min(settings["stride"], settings["window"] // 2))
+        n_windows = sum((T - settings["window"]) // settings["stride"] + 1 for T in lengths if T >= settings["window"])
+        settings["batch_size"] = max(1, min(settings["batch_size"], n_windows))
+    log.info("no --mlp given: training a quick MLP baseline (%d steps) in %s", settings["max_steps"], run)
+    train(TrainConfig.from_dict(settings, where="QUICK_MLP"), run, progress=progress)
+    return run / "model"
+
+
+def evaluate(model_path, data, out, *, split: str = "test", max_frames: int | None = None, mlp_path=None,
+             geo_frames: int = 1500, geo_segment: int = 50, geo_burn_in: int = 25, geo_slack_frames: int = 300,
+             levels=LEVELS, seed: int = 0, progress: bool = True) -> dict:
+    """Evaluate and write ``out/metrics.json`` and the plots; returns the metrics.
+
+    Parameters
+    ----------
+    model_path : path
+        The model (run directory or checkpoint directory).
+    data : path
+        Dataset directory.
+    out : path
+        Output directory (created).
+    split : str
+        Dataset split (default ``test``).
+    max_frames : int, optional
+        Cap on the frames evaluated (the first frames of each episode).
+    mlp_path : path, optional
+        A trained MLP baseline; None trains :data:`QUICK_MLP`.
+    geo_frames, geo_segment, geo_burn_in, geo_slack_frames : int
+        Geometric-baseline subsample (module docstring); ``geo_frames=0`` skips the baseline.
+    levels : sequence of str
+        Sensor levels of the sweep (empty: no sweep).
+    seed : int
+        Seed of the re-applied sensor noise.
+
+    Raises
+    ------
+    ModelError, DatasetError, ValueError
+    """
+    t_start = time.perf_counter()
+    out = pathlib.Path(out)
+    bad = [lv for lv in levels if lv not in LEVELS]
+    if bad:
+        raise ValueError(f"unknown sensor level(s) {bad}; expected {', '.join(LEVELS)}")
+    model, meta = load_recognizer(model_path)
+    mlp_meta = None
+    if mlp_path is not None:
+        mlp, mlp_meta = load_recognizer(mlp_path)
+    ds = Dataset(data)
+    if not ds.episodes(split):
+        raise DatasetError(f"{ds.root}: no episodes in the {split!r} split")
+    out.mkdir(parents=True, exist_ok=True)
+    mlp_source = "given"
+    if mlp_path is None:
+        mlp_path = quick_mlp(data, out, progress)
+        mlp, mlp_meta = load_model(mlp_path)
+        mlp_source = f"quick (training.evaluate.QUICK_MLP, {QUICK_MLP['max_steps']} steps)"
+    if mlp.kind != "mlp":
+        log.warning("--mlp %s holds a %r model, not an MLP", mlp_path, mlp.kind)
+    data_split = truncate(load_split(ds, split, with_lengths=True, progress=progress), max_frames)
+    N, U = data_split.readings.shape[:2]
+    rate = ds.rate_hz
+    true = data_split.shapes
+    episode_of = np.repeat(np.arange(data_split.n_episodes), data_split.episode_lengths)
+    t_in_ep = (np.arange(N) - data_split.starts[episode_of]) / rate  # (N,) s since episode start
+
+    # readings of every sensor condition: the recorded ones plus the re-applied levels
+    conditions = {"recorded": data_split.readings}
+    for lv in levels:
+        conditions[lv] = readings_at_level(data_split, lv, rate, seed).astype(np.float32)
+
+    # geometric subsample (the same frames for every method in the side-by-side table)
+    segs = uniform_segments(data_split.episode_lengths, geo_frames, geo_segment, geo_burn_in)
+    scored = np.zeros(N, bool)
+    for e, s, b in segs:
+        scored[data_split.starts[e] + s:data_split.starts[e] + b] = True
+    slack_n = slack_counts(data_split.readings)  # (N, U)
+    slack_segs = slack_segments(slack_n.any(axis=1), data_split, scored, geo_slack_frames) if geo_frames else []
+
+    results: dict[str, dict] = {}
+    torch_threads = torch.get_num_threads()
+    timing = {}
+    for name, readings in conditions.items():
+        t0 = time.perf_counter()
+        res = {"model": node_errors_mm(predict_split(model, readings, data_split), true),
+               "mlp": node_errors_mm(predict_split(mlp, readings, data_split), true)}
+        timing[f"learned_{name}_s"] = time.perf_counter() - t0
+        if geo_frames:
+            segments = segs + (slack_segs if name == "recorded" else [])
+            geo, per = run_geometric(readings, data_split, segments, geo_burn_in, progress, desc=f"geometric {name}")
+            res["geometric"] = node_errors_mm(geo, true)  # NaN outside its frames
+            timing[f"geometric_{name}_ms_per_unit_frame"] = per * 1e3
+        results[name] = res
+        log.info("%s: model %.3f mm, mlp %.3f mm (all frames)%s", name, np.mean(res["model"]), np.mean(res["mlp"]),
+                 f", geometric {np.nanmean(res['geometric'][scored]):.3f} mm (subsample)" if geo_frames else "")
+
+    methods = ["model", "geometric", "mlp"] if geo_frames else ["model", "mlp"]
+    rec = results["recorded"]
+    sub = scored if geo_frames else np.ones(N, bool)
+
+    def table(mask_frames: np.ndarray, res: dict, unit_mask: np.ndarray | None = None) -> dict:
+        out_ = {}
+        for m in methods:
+            e = res[m][mask_frames]
+            if unit_mask is not None:
+                e = e[unit_mask[mask_frames]]
+            out_[m] = summarise(e)
+        return out_
+
+    doc: dict = {
+        "split": split, "data": str(ds.root), "model_dir": str(resolve_model_dir(model_path)),
+        "model_kind": model.kind, "model_config": model.config.to_dict(),
+        "mlp_dir": str(resolve_model_dir(mlp_path)), "mlp_source": mlp_source,
+        "mlp_config": mlp.config.to_dict(),
+        "n_frames": int(sub.sum()), "n_unit_frames": int(sub.sum() * U), "n_node_errors": int(sub.sum() * U * 12),
+        "n_frames_all": int(N), "n_episodes": data_split.n_episodes, "rate_hz": rate,
+        "subsample": {"geo_frames": geo_frames, "segments": len(segs), "segment_frames": geo_segment,
+                      "burn_in_frames": geo_burn_in,
+                      "description": "side-by-side table: per episode evenly spaced segments of scored frames, the "
+                                     "geometric baseline streaming each from the rest shape after unscored burn-in "
+                                     "frames; learned models run over whole episodes"},
+    }
+    doc.update(table(sub, rec))
+    doc["all_frames"] = {"model": summarise(rec["model"]), "mlp": summarise(rec["mlp"])}
+
+    # slack threads (per unit-frame)
+    slack_unit = slack_n > 0
+    geo_frames_mask = np.isfinite(rec["geometric"][:, 0, 0]) if geo_frames else np.ones(N, bool)
+    doc["slack"] = {
+        "tolerance_mm": SLACK_TOL * 1e3,
+        "fraction_unit_frames_with_slack": float(slack_unit.mean()),
+        "fraction_threads_slack": float(slack_n.sum() / (N * U * 24)),
+        "with_slack": {**table(geo_frames_mask, rec, slack_unit),
+                       "n_unit_frames": int(slack_unit[geo_frames_mask].sum())},
+        "without_slack": table(sub, rec, ~slack_unit),
+        "with_slack_all_frames": {"model": summarise(rec["model"][slack_unit]), "mlp": summarise(rec["mlp"][slack_unit]),
+                                  "n_unit_frames": int(slack_unit.sum())},
+    }
+    bins = [(0, 0), (1, 1), (2, 2), (3, 4), (5, 24)]
+    by_count = {}
+    for lo, hi in bins:
+        m_unit = (slack_n >= lo) & (slack_n <= hi)
+        key = f"{lo}" if lo == hi else f"{lo}-{hi}"
+        by_count[key] = {"n_unit_frames": int(m_unit.sum()),
+                         **{m: summarise(rec[m][geo_frames_mask][m_unit[geo_frames_mask]]) if m == "geometric"
+                            else summarise(rec[m][m_unit]) for m in methods}}
+    doc["slack"]["by_count"] = by_count
+
+    # per node, per world, over time
+    doc["per_node"] = {name: {m: float(np.nanmean(rec[m][sub][..., k])) for m in methods}
+                       for k, name in enumerate(t6.NODE_NAMES)}
+    doc["per_world"] = {}
+    for w in sorted(set(data_split.worlds)):
+        eps = [e for e, ww in enumerate(data_split.worlds) if ww == w]
+        fm = np.isin(episode_of, eps)
+        doc["per_world"][w] = {"episodes": len(eps), **table(fm & sub, rec),
+                               "all_frames": {m: summarise(rec[m][fm]) for m in ("model", "mlp")}}
+    edges = np.arange(0.0, float(t_in_ep.max()) + 1.0, 1.0)
+    tb = np.clip(np.digitize(t_in_ep, edges) - 1, 0, len(edges) - 1)
+    ot = {"t_start_s": edges.tolist(), "frames": [int((tb == i).sum()) for i in range(len(edges))]}
+    for m in ("model", "mlp"):
+        ot[m] = [float(rec[m][tb == i].mean()) if (tb == i).any() else None for i in range(len(edges))]
+    if geo_frames:
+        ot["geometric"] = [float(np.nanmean(rec["geometric"][(tb == i) & sub])) if ((tb == i) & sub).any() else None
+                           for i in range(len(edges))]
+    doc["over_time"] = ot
+
+    # sensor levels
+    doc["vs_sensor"] = {name: {**table(sub, res), "all_frames": {m: summarise(res[m]) for m in ("model", "mlp")}}
+                        for name, res in results.items()}
+
+    # headline comparison and targets
+    def improvement(block):
+        base = [block[m]["mean_mm"] for m in ("geometric", "mlp") if m in block and block[m]["mean_mm"] is not None]
+        if not base or block["model"]["mean_mm"] is None:
+            return None, None
+        b = min(base)
+        name = [m for m in ("geometric", "mlp") if m in block and block[m]["mean_mm"] == b][0]
+        return 1.0 - block["model"]["mean_mm"] / b, name
+
+    imp, better = improvement(doc)
+    imp_s, better_s = improvement(doc["slack"]["with_slack"])
+    doc["improvement"] = {"overall": imp, "better_baseline": better, "with_slack": imp_s,
+                          "better_baseline_with_slack": better_s}
+    doc["targets"] = {
+        "mean_mm_le_1.3": doc["model"]["mean_mm"] is not None and doc["model"]["mean_mm"] <= TARGETS["mean_mm"],
+        "p95_mm_le_4": doc["model"]["p95_mm"] is not None and doc["model"]["p95_mm"] <= TARGETS["p95_mm"],
+        "30pct_better_overall": imp is not None and imp >= TARGETS["improvement"],
+        "30pct_better_with_slack": imp_s is not None and imp_s >= TARGETS["improvement"],
+    }
+    timing["total_s"] = time.perf_counter() - t_start
+    timing["torch_threads"] = torch_threads
+    doc["timing"] = timing
+    doc["model_extra"] = {k: meta.get("extra", {}).get(k) for k in ("step", "val_mean_mm", "data", "train_episodes")}
+    if mlp_meta is not None:
+        doc["mlp_extra"] = {k: mlp_meta.get("extra", {}).get(k) for k in ("step", "val_mean_mm", "data")}
+
+    (out / "metrics.json").write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    write_plots(doc, rec, sub, out)
+    log.info("wrote %s (%.0f s)", out / "metrics.json", timing["total_s"])
+    return doc
+
+
+# ====================================================================================== plots
+def _figure(w=7.0, h=4.0):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(w, h), layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots()
+
+
+_COLORS = {"model": "tab:blue", "geometric": "tab:orange", "mlp": "tab:green"}
+_LABELS = {"model": "LSTM", "geometric": "geometric", "mlp": "MLP"}
+
+
+def _bars(ax, groups: list[str], values: dict[str, list], ylabel: str):
+    methods = list(values)
+    w = 0.8 / len(methods)
+    x = np.arange(len(groups))
+    for i, m in enumerate(methods):
+        vals = [np.nan if v is None else v for v in values[m]]
+        ax.bar(x + (i - (len(methods) - 1) / 2) * w, vals, w, label=_LABELS.get(m, m), color=_COLORS.get(m))
+    ax.set_xticks(x, groups, rotation=30 if len(groups) > 6 else 0)
+    ax.set_ylabel(ylabel)
+    ax.legend()
+    ax.grid(axis="y", alpha=0.3)
+
+
+def write_plots(doc: dict, rec: dict, sub: np.ndarray, out: pathlib.Path) -> None:
+    """The PNGs of an evaluation (see the module docstring)."""
+    methods = [m for m in ("model", "geometric", "mlp") if m in rec]
+    fig, ax = _figure()
+    for m in methods:
+        e = np.sort(rec[m][sub].ravel())
+        e = e[np.isfinite(e)]
+        ax.plot(e, np.linspace(0, 1, len(e)), label=f"{_LABELS[m]} (mean {e.mean():.2f} mm)", color=_COLORS[m])
+    ax.set(xlabel="node error, mm", ylabel="fraction of nodes", title=f"node error CDF ({doc['split']}, {doc['n_frames']} frames)",
+           xlim=(0, max(8.0, doc["model"]["p95_mm"] * 2)))
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.savefig(out / "error_cdf.png", dpi=100)
+
+    fig, ax = _figure(10, 4)
+    names = list(doc["per_node"])
+    _bars(ax, names, {m: [doc["per_node"][n][m] for n in names] for m in methods}, "mean node error, mm")
+    ax.set_title("per node")
+    fig.savefig(out / "per_node.png", dpi=100)
+
+    fig, ax = _figure()
+    worlds = list(doc["per_world"])
+    _bars(ax, worlds, {m: [doc["per_world"][w][m]["mean_mm"] for w in worlds] for m in methods}, "mean node error, mm")
+    ax.set_title("per world type (subsample)")
+    fig.savefig(out / "per_world.png", dpi=100)
+
+    fig, ax = _figure()
+    ot = doc["over_time"]
+    t = np.array(ot["t_start_s"]) + 0.5
+    for m in methods:
+        y = np.array([np.nan if v is None else v for v in ot[m]], float)
+        ax.plot(t, y, "o-" if m == "geometric" else "-", ms=3, label=_LABELS[m], color=_COLORS[m])
+    ax.set(xlabel="time in episode, s", ylabel="mean node error, mm", title="over time in an episode")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.savefig(out / "over_time.png", dpi=100)
+
+    fig, ax = _figure()
+    bc = doc["slack"]["by_count"]
+    keys = list(bc)
+    _bars(ax, [f"{k}\n(n={bc[k]['n_unit_frames']})" for k in keys],
+          {m: [bc[k][m]["mean_mm"] for k in keys] for m in methods}, "mean node error, mm")
+    ax.set(xlabel="slack threads in the unit", title="vs slack threads")
+    fig.savefig(out / "vs_slack.png", dpi=100)
+
+    fig, ax = _figure()
+    conds = list(doc["vs_sensor"])
+    _bars(ax, conds, {m: [doc["vs_sensor"][c][m]["mean_mm"] for c in conds] for m in methods}, "mean node error, mm")
+    ax.set(title="vs sensor level (subsample)")
+    fig.savefig(out / "vs_sensor.png", dpi=100)
+
+
+# ============================================================================================ CLI
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="recog-eval", description="Evaluate a shape recogniser against the baselines.")
+    p.add_argument("--model", required=True, type=pathlib.Path, help="run directory or model directory")
+    p.add_argument("--data", required=True, type=pathlib.Path, help="dataset directory")
+    p.add_argument("--out", required=True, type=pathlib.Path, help="output directory")
+    p.add_argument("--split", default="test", choices=["train", "val", "test"])
+    p.add_argument("--max-frames", type=int, help="evaluate at most this many frames (first frames of each episode)")
+    p.add_argument("--mlp", type=pathlib.Path, help="trained MLP baseline (run or model directory); "
+                                                    "default: train a quick one into OUT/mlp_quick")
+    p.add_argument("--geo-frames", type=int, default=1500, help="scored frames of the geometric subsample (0: skip it)")
+    p.add_argument("--geo-segment", type=int, default=50, help="scored frames per geometric segment")
+    p.add_argument("--geo-burn-in", type=int, default=25, help="unscored frames streamed before each segment")
+    p.add_argument("--geo-slack-frames", type=int, default=300, help="extra geometric frames with slack threads")
+    p.add_argument("--levels", default=",".join(LEVELS), help="sensor levels to sweep ('' for none)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the re-applied sensor noise")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``recog-eval``: 0 ok, 2 for a bad model, dataset or option (one line on stderr)."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    for name, v, lo in (("--max-frames", args.max_frames, 1), ("--geo-frames", args.geo_frames, 0),
+                        ("--geo-segment", args.geo_segment, 1), ("--geo-burn-in", args.geo_burn_in, 0),
+                        ("--geo-slack-frames", args.geo_slack_frames, 0), ("--threads", args.threads, 0)):
+        if v is not None and v < lo:
+            print(f"recog-eval: error: {name} must be >= {lo}, got {v}", file=sys.stderr)
+            return 2
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    levels = tuple(x.strip() for x in args.levels.split(",") if x.strip())
+    try:
+        doc = evaluate(args.model, args.data, args.out, split=args.split, max_frames=args.max_frames, mlp_path=args.mlp,
+                       geo_frames=args.geo_frames, geo_segment=args.geo_segment, geo_burn_in=args.geo_burn_in,
+                       geo_slack_frames=args.geo_slack_frames, levels=levels, seed=args.seed,
+                       progress=not args.no_progress)
+    except (ModelError, DatasetError, ConfigError, ValueError) as exc:
+        print(f"recog-eval: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    methods = [m for m in ("model", "geometric", "mlp") if m in doc]
+    print(f"{doc['split']} split, {doc['n_frames']} frames ({doc['n_episodes']} episodes) side by side:")
+    for m in methods:
+        s = doc[m]
+        print(f"  {_LABELS[m]:>9}: mean {s['mean_mm']:.3f} mm, median {s['median_mm']:.3f} mm, p95 {s['p95_mm']:.3f} mm")
+    a = doc["all_frames"]["model"]
+    print(f"  LSTM over all {doc['n_frames_all']} frames: mean {a['mean_mm']:.3f}, median {a['median_mm']:.3f}, "
+          f"p95 {a['p95_mm']:.3f} mm")
+    imp = doc["improvement"]
+    if imp["overall"] is not None:
+        print(f"  LSTM vs better baseline ({imp['better_baseline']}): {100 * imp['overall']:.0f} % lower mean error"
+              + (f"; with slack threads ({imp['better_baseline_with_slack']}): {100 * imp['with_slack']:.0f} %"
+                 if imp["with_slack"] is not None else ""))
+    print(f"wrote {args.out / 'metrics.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
