@@ -119,7 +119,7 @@ def load_recognizer(model: str | None):
     import recog
 
     if model is None:
-        net, meta = recog.load_default()
+        net, meta = recog.load_model(recog.DEFAULT_MODEL_DIR)
     else:
         p = Path(model)
         p = p / "model" if (p / "model" / "model.json").exists() else p

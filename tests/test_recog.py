@@ -360,3 +360,23 @@ def test_prints_nothing(capsys, tmp_path, data):
     GeometricBaseline().step(readings[0, 0], valves[0, 0])
     out = capsys.readouterr()
     assert out.out == "" and out.err == ""
+
+
+def test_shipped_default_model_recognises_a_fresh_crawl():
+    """The shipped model loads without pickle, is small, and tracks a crawl in an unseen cave."""
+    import recog
+    from simdata.generate import GenerateConfig, draw_episode, simulate_episode
+
+    files = sorted(p.name for p in recog.DEFAULT_MODEL_DIR.iterdir())
+    assert files == ["model.json", "model.safetensors"]
+    assert sum(p.stat().st_size for p in recog.DEFAULT_MODEL_DIR.iterdir()) < 5e6
+    net = recog.load_default()
+    assert isinstance(net, ShapeLSTM)
+    # A seed the training set (seed 1) did not use; 4 s of crawling with the default sensor.
+    config = GenerateConfig(episodes=1, worlds=("cave",), seed=987, duration=4.0)
+    arrays, _ = simulate_episode(config, draw_episode(config, 0))
+    pred = ShapeRecognizer(net, n_units=5).predict(arrays["thread/reading"], arrays["valves"])
+    err = np.linalg.norm(pred - arrays["nodes/unit"], axis=-1)[25:]  # after a 0.5 s warm-up
+    rest = np.linalg.norm(REST - arrays["nodes/unit"], axis=-1)[25:]
+    assert err.mean() < 2.0e-3, err.mean()
+    assert err.mean() < 0.25 * rest.mean()  # far better than guessing the rest shape
