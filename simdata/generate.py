@@ -40,6 +40,10 @@ GENERATOR_NAME = "simdata.generate"
 DATA_WORLDS = ("cave", "pipe", "channel", "walls", "vertical")
 
 
+START_MARGIN = 0.9
+"""Room kept ahead of a random start, m: the robot (~0.45 m) plus the most a 20 s episode travels."""
+
+
 class ConfigError(ValueError):
     """A generation config that cannot be used (raised before any work starts)."""
 
@@ -72,6 +76,12 @@ class GenerateConfig:
         Sensor level: ``clean``, ``default`` or ``harsh`` (``simdata.sensors``).
     world_length : float
         Centre-line length of tube/cave worlds, m.
+    random_start : bool
+        Start the robot's rear end at a uniform arc length in
+        ``[worlds.DEFAULT_START_S, world_length - START_MARGIN]`` (walls, pipes, caves) instead of
+        at the entrance: a 20 s episode covers only 0.1-0.4 m, so without it every episode would
+        stay in the 0.75 m straight lead-in and the bends, narrowings and rough sections of the
+        world would never be seen in training.
     period, delay, supply_mpa : (2,) float
         Gait ranges: ΔT (s), Δt (s, capped below ΔT), supply pressure (MPa).
     bumper_friction, strut_friction : (2,) float
@@ -92,7 +102,8 @@ class GenerateConfig:
     duration: float = 20.0
     rate: float = 50.0
     sensor: str = "default"
-    world_length: float = 2.0
+    world_length: float = 2.5
+    random_start: bool = True
     period: tuple = (0.4, 1.5)
     delay: tuple = (0.0, 0.4)
     supply_mpa: tuple = (0.3, 0.45)
@@ -113,6 +124,8 @@ class GenerateConfig:
         if not ws or bad:
             raise ConfigError(f"unknown world type(s) {bad or ws}; choose from {', '.join(DATA_WORLDS)}")
         object.__setattr__(self, "worlds", ws)
+        if not isinstance(self.random_start, bool):
+            raise ConfigError(f"random_start must be true or false, got {self.random_start!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"seed must be a non-negative integer, got {self.seed!r}")
         if not (0.5 <= float(self.duration) <= 3600):
@@ -208,6 +221,9 @@ def draw_episode(config: GenerateConfig, index: int, attempt: int = 0) -> Episod
     elif world == "walls":
         params["spacing"] = round(u((0.15, 0.21)), 4)
         params["length"] = config.world_length
+    if config.random_start and world in ("cave", "pipe", "walls"):
+        hi = max(worlds.DEFAULT_START_S, config.world_length - START_MARGIN)
+        params["start_s"] = round(u((worlds.DEFAULT_START_S, hi)), 3)
     elif world == "channel":
         params.update(spacing=round(u((0.17, 0.21)), 4), bend_radius=round(u((0.45, 0.9)), 3),
                       angle_deg=round(u((30.0, 120.0)), 1), turn=str(rng.choice(["left", "right"])))
@@ -377,10 +393,22 @@ def generate_dataset(root, config: GenerateConfig, workers: int = 1, backend: st
             finish(*_run_index(cfg, str(root), i))
     else:
         ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+        errors = []
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
             futures = [pool.submit(_run_index, cfg, str(root), i) for i in todo]
-            for f in as_completed(futures):
-                finish(*f.result())
+            try:
+                for f in as_completed(futures):
+                    try:
+                        result = f.result()
+                    except Exception as exc:  # keep indexing the other workers' episodes, then raise
+                        errors.append(exc)
+                        continue
+                    finish(*result)
+            except BaseException:  # Ctrl-C: do not start the episodes still queued
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
+        if errors:
+            raise errors[0]
     log.info("generated %d episodes in %.1f s", len(todo), time.perf_counter() - t0)
     return dataset.load_info(root)
 

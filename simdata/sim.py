@@ -96,6 +96,7 @@ class Simulation:
         for g, (k, n) in idx.node_of_geom.items():
             self.node_of_geom[g] = n
         self.world_geoms = np.flatnonzero(self.unit_of_geom < 0)
+        self.t0 = self.data.time  # so that a divergence while settling reports its time
         self._settle(settle)
         self.t0 = self.data.time
         self.start_progress = self.progress()

@@ -138,6 +138,21 @@ def test_diverging_episode_is_logged_and_replaced(tmp_path, monkeypatch, caplog)
     assert "replacing it" in caplog.text
 
 
+def test_a_failing_worker_does_not_lose_the_others_episodes(tmp_path, monkeypatch):
+    """An unexpected error in one worker is raised, but every episode finished beside it is indexed."""
+    real = generate.simulate_episode
+
+    def broken(config, spec):
+        if spec.index == 0:
+            raise RuntimeError("worker bug")
+        return real(config, spec)
+
+    monkeypatch.setattr(generate, "simulate_episode", broken)  # inherited by the forked workers
+    with pytest.raises(RuntimeError, match="worker bug"):
+        generate_dataset(tmp_path, GenerateConfig(**{**TINY, "episodes": 3}), workers=2)
+    assert sorted(e["index"] for e in dataset.load_info(tmp_path)["episodes"]) == [1, 2]
+
+
 def test_render_writes_an_mp4(tiny, tmp_path):
     out = tmp_path / "ep.mp4"
     assert cli_main(["render", str(tiny), "--episode", "0", "--out", str(out)]) == 0
