@@ -1,6 +1,6 @@
 # MLP baseline (frame by frame, no memory) for the comparison in docs/training.md: same data,
 # normaliser, loss, augmentation and optimiser as the LSTM; a comparable number of training frames.
-# recog-train --data /work/data/train_v1 --out runs/mlp_default --config configs/mlp_default.yaml
+# recog-train --data /work/data/train_v3 --out runs/mlp_default --config configs/mlp_default.yaml
 kind: mlp
 model:
   hidden_size: 256

@@ -1,5 +1,5 @@
 # Default ShapeLSTM training: the shipped recog/default_model (docs/training.md).
-#   recog-train --data /work/data/train_v1 --out runs/recog_default --config configs/recog_default.yaml
+#   recog-train --data /work/data/train_v3 --out runs/recog_default --config configs/recog_default.yaml
 # ~12-13 min on 2 CPU cores (2 torch threads, nothing else running).
 kind: lstm
 model:

@@ -588,6 +588,18 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
+def read_json(path: pathlib.Path, error: type[Exception] = ModelError):
+    """The JSON content of ``path``; a missing, unreadable or malformed file raises ``error`` in one line."""
+    try:
+        return json.loads(pathlib.Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise error(f"{path}: file missing") from None
+    except json.JSONDecodeError as exc:
+        raise error(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: cannot be read ({_one_line(exc)})") from None
+
+
 def _atomic_write(path: pathlib.Path, data: bytes) -> None:
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     try:
@@ -686,14 +698,7 @@ def load_model(path_dir) -> tuple[ShapeModel, dict[str, Any]]:
     meta_path, w_path = path / META_FILE, path / WEIGHTS_FILE
     if not path.is_dir():
         raise ModelError(f"{path}: checkpoint directory not found")
-    try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ModelError(f"{meta_path}: file missing") from None
-    except json.JSONDecodeError as exc:
-        raise ModelError(f"{meta_path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ModelError(f"{meta_path}: cannot be read ({_one_line(exc)})") from None
+    meta = read_json(meta_path, ModelError)
     if not isinstance(meta, dict):
         raise ModelError(f"{meta_path}: expected a JSON object, got {type(meta).__name__}")
     if meta.get("format") != FORMAT_NAME:

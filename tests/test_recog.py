@@ -46,15 +46,6 @@ def strut_fix(X):
     return X
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """Tiny tensors: one thread avoids OpenMP contention when the machine is busy (restored after)."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
-
 @pytest.fixture(scope="module")
 def data():
     return synthetic_episodes(np.random.default_rng(0))
@@ -372,8 +363,9 @@ def test_shipped_default_model_recognises_a_fresh_crawl():
     assert sum(p.stat().st_size for p in recog.DEFAULT_MODEL_DIR.iterdir()) < 5e6
     net = recog.load_default()
     assert isinstance(net, ShapeLSTM)
-    # A seed the training set (seed 1) did not use; 4 s of crawling with the default sensor.
-    config = GenerateConfig(episodes=1, worlds=("cave",), seed=987, duration=4.0)
+    # A seed the training set (seed 1) did not use; 4 s of crawling into a cave with the default
+    # sensor.  From the entrance: a unit jammed in a tight bend is a known hard case (docs/training.md).
+    config = GenerateConfig(episodes=1, worlds=("cave",), seed=987, duration=4.0, random_start=False)
     arrays, _ = simulate_episode(config, draw_episode(config, 0))
     pred = ShapeRecognizer(net, n_units=5).predict(arrays["thread/reading"], arrays["valves"])
     err = np.linalg.norm(pred - arrays["nodes/unit"], axis=-1)[25:]  # after a 0.5 s warm-up

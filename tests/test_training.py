@@ -35,14 +35,6 @@ SMALL = dict(window=10, stride=5, burn_in=2, batch_size=4, lr=1e-2, min_lr=1e-3,
              patience=0, threads=1, model={"hidden_size": 16})
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
-
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     root = tmp_path_factory.mktemp("tiny")

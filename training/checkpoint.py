@@ -30,6 +30,7 @@ from typing import Any
 import torch
 
 from recog import ModelError
+from recog.model import read_json
 
 log = logging.getLogger(__name__)
 
@@ -181,14 +182,7 @@ def load_checkpoint(run_dir, step: int | None = None) -> tuple[dict[str, torch.T
             raise CheckpointError(f"{run_dir / CKPT_DIR}: no checkpoint to resume from")
         step = steps[-1]
     t_path, j_path = checkpoint_paths(run_dir, step)
-    try:
-        meta = json.loads(j_path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise CheckpointError(f"{j_path}: file missing") from None
-    except json.JSONDecodeError as exc:
-        raise CheckpointError(f"{j_path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CheckpointError(f"{j_path}: cannot be read ({_one_line(exc)})") from None
+    meta = read_json(j_path, CheckpointError)
     if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
         got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
         raise CheckpointError(f"{j_path}: format {got!r}, expected {FORMAT_NAME!r}")
