@@ -1,6 +1,6 @@
 # Default ShapeLSTM training: the shipped recog/default_model (docs/training.md).
 #   recog-train --data /work/data/train_v3 --out runs/recog_default --config configs/recog_default.yaml
-# ~12-13 min on 2 CPU cores (2 torch threads, nothing else running).
+# ~16 min on 2 CPU cores (945 s of training, 2 torch threads, nothing else running).
 kind: lstm
 model:
   hidden_size: 128         # 1 layer of 128 beat 2 layers of 64 at equal wall time

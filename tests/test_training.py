@@ -99,6 +99,7 @@ def test_shipped_configs_load():
     ("betas: [0.9]", "betas"), ("device: tpu", "device"), ("model:\n  hidden_size: 0", "hidden_size"),
     ("model:\n  hiden_size: 8", "hiden_size"), ("learning_rate: 0.1", "learning_rate"), ("stride: 2.5", "stride"),
     ("random_starts: 3", "random_starts"), ("reading_noise: 0.3", "reading_noise"), ("lr: [", "cannot parse"),
+    ("select: val_loss", "select"),
 ])
 def test_bad_config_is_one_line_naming_the_field(tmp_path, text, field):
     p = tmp_path / "bad.yaml"

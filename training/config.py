@@ -23,6 +23,7 @@ from recog import ModelConfig
 KINDS = ("lstm", "mlp")
 DEVICES = ("auto", "cpu", "cuda")
 LOSSES = ("normalised", "mm")
+SELECTS = ("mean_mm", "loss")
 SENSOR_CHOICES = ("", "clean", "default", "harsh")
 
 RUNTIME_FIELDS = ("data", "device", "num_workers", "threads", "time_limit_s")
@@ -86,10 +87,13 @@ class TrainConfig:
     eval_interval : int
         Steps between validation passes; a checkpoint is written after each.
     patience : int
-        Early stopping: stop after this many validation passes without a new best val loss
-        (0: never stop early).
+        Early stopping: stop after this many validation passes without a new best (0: never stop early).
     min_delta : float
-        Relative improvement of the val loss that counts as a new best.
+        Relative improvement of the ``select`` metric that counts as a new best.
+    select : str
+        Validation metric that picks the best model and drives early stopping: ``"mean_mm"`` (mean
+        node error, the headline metric) or ``"loss"`` (the training loss on val, which weighs
+        the rare large errors more).
     loss : str
         ``"normalised"``: MSE of the node coordinates in units of the training-set std per
         coordinate (``model.normalised_mse``); ``"mm"``: MSE in mm^2.
@@ -134,6 +138,7 @@ class TrainConfig:
     eval_interval: int = 100
     patience: int = 10
     min_delta: float = 1e-3
+    select: str = "mean_mm"
     loss: str = "normalised"
     reading_noise: float = 0.0
     resample_sensor: str = ""
@@ -191,6 +196,8 @@ class TrainConfig:
             bad("random_starts", "true or false", self.random_starts)
         if self.resample_sensor not in SENSOR_CHOICES:
             bad("resample_sensor", "'' (off) or one of clean, default, harsh", self.resample_sensor)
+        if self.select not in SELECTS:
+            bad("select", f"one of {', '.join(SELECTS)}", self.select)
         if self.loss not in LOSSES:
             bad("loss", f"one of {', '.join(LOSSES)}", self.loss)
         if self.device not in DEVICES:

@@ -512,9 +512,10 @@ def _train(config: TrainConfig, run: pathlib.Path, dist: Dist, resume: bool, sto
                "samples_per_s": rate, "frames_per_s": rate * window, "elapsed_s": st.elapsed_s}
         st.loss_sum, st.loss_count, st.samples_since_log, st.time_since_log = 0.0, 0, 0, 0.0
         st.last_eval_step = st.step
-        improved = val["loss"] < st.best_val * (1.0 - config.min_delta) if math.isfinite(st.best_val) else True
-        if improved and math.isfinite(val["loss"]):
-            st.best_val, st.best_step, st.best_mean_mm, st.bad_evals = val["loss"], st.step, val["mean_mm"], 0
+        score = val[config.select]
+        improved = score < st.best_val * (1.0 - config.min_delta) if math.isfinite(st.best_val) else True
+        if improved and math.isfinite(score):
+            st.best_val, st.best_step, st.best_mean_mm, st.bad_evals = score, st.step, val["mean_mm"], 0
             if dist.is_main:
                 save_model(run / MODEL_DIR, model, extra=extra_meta(val))
         else:
@@ -616,7 +617,8 @@ def _summary(run, config, st: LoopState, sampler, window, n_params, train_set, v
     rates = [r["samples_per_s"] for r in rows if math.isfinite(r["samples_per_s"])]
     doc = {"run": str(run), "kind": config.kind, "step": st.step, "epoch": round(sampler.epochs_done, 4),
            "stopped": "stop_after" if interrupted else st.stopped, "best_step": st.best_step,
-           "best_val_loss": st.best_val if math.isfinite(st.best_val) else None,
+           "select": config.select,
+           "best_val_score": st.best_val if math.isfinite(st.best_val) else None,
            "best_val_mean_mm": st.best_mean_mm if math.isfinite(st.best_mean_mm) else None,
            "train_time_s": st.elapsed_s, "samples_per_s": float(np.median(rates)) if rates else None,
            "window": window, "n_parameters": n_params, "train_episodes": train_set.n_episodes,
