@@ -359,13 +359,9 @@ def _si_to_mm(d):
 
 
 def _write_json(path: Path, doc: dict) -> None:
-    import os
-    import tempfile
+    from simdata.statics_study import write_json_atomic
 
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(doc, fh, indent=1, default=float)
-    os.replace(tmp, path)
+    write_json_atomic(path, doc, default=float, allow_nan=True)
 
 
 def load_run(directory) -> dict:

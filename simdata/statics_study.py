@@ -149,13 +149,18 @@ def n_items(config: StudyConfig) -> int:
     return len(config.models) * 2 * (len(config.natural_lengths_mm) + 1) + 1
 
 
-def write_json_atomic(path: Path, doc: dict) -> None:
-    """Write JSON through a temporary file and rename, so a crash never leaves half a file."""
+def write_json_atomic(path: Path, doc: dict, **dump_kw) -> None:
+    """Write JSON through a temporary file and rename, so a crash never leaves half a file.
+
+    ``dump_kw`` go to ``json.dump`` (default ``allow_nan=False``).  The file is world-readable
+    like any other output (``mkstemp`` alone would make it 0600).
+    """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
+        os.fchmod(fd, 0o644)
         with os.fdopen(fd, "w") as fh:
-            json.dump(doc, fh, indent=1, allow_nan=False)
+            json.dump(doc, fh, indent=1, **{"allow_nan": False, **dump_kw})
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
