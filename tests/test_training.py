@@ -22,9 +22,9 @@ from training import checkpoint as ckpt
 from training import data as tdata
 from training.config import ConfigError, TrainConfig
 from training.evaluate import evaluate
-from training.evaluate import main as eval_main
+from training.cli import eval_main
 from training.train import lr_at, read_metrics, train
-from training.train import main as train_main
+from training.cli import train_main
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # seed 28: episodes land in train (pipe, channel), val (cave) and test (pipe); from the entrance

@@ -30,12 +30,10 @@ Writes ``OUT/metrics.json`` and PNGs: ``error_cdf``, ``per_node``, ``per_world``
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
 import pathlib
-import sys
 import time
 
 import numpy as np
@@ -47,7 +45,7 @@ from simdata.dataset import Dataset, DatasetError
 from simdata.params import GEOMETRY
 from simdata.sensors import SENSOR_LEVELS
 
-from .config import ConfigError, TrainConfig
+from .config import TrainConfig
 from .data import SplitData, load_split
 
 log = logging.getLogger(__name__)
@@ -228,7 +226,7 @@ def truncate(split: SplitData, max_frames: int | None) -> SplitData:
     if not max_frames or split.n_frames <= max_frames:
         return split
     per = max(1, math.ceil(max_frames / split.n_episodes))
-    parts, idx, worlds = [], [], []
+    parts = []
     for e in range(split.n_episodes):
         p = split.episode(e)
         parts.append({k: v[:per] for k, v in p.items()})
@@ -541,67 +539,3 @@ def write_plots(doc: dict, rec: dict, sub: np.ndarray, out: pathlib.Path) -> Non
     _bars(ax, conds, {m: [doc["vs_sensor"][c][m]["mean_mm"] for c in conds] for m in methods}, "mean node error, mm")
     ax.set(title="vs sensor level (subsample)")
     fig.savefig(out / "vs_sensor.png", dpi=100)
-
-
-# ============================================================================================ CLI
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="recog-eval", description="Evaluate a shape recogniser against the baselines.")
-    p.add_argument("--model", required=True, type=pathlib.Path, help="run directory or model directory")
-    p.add_argument("--data", required=True, type=pathlib.Path, help="dataset directory")
-    p.add_argument("--out", required=True, type=pathlib.Path, help="output directory")
-    p.add_argument("--split", default="test", choices=["train", "val", "test"])
-    p.add_argument("--max-frames", type=int, help="evaluate at most this many frames (first frames of each episode)")
-    p.add_argument("--mlp", type=pathlib.Path, help="trained MLP baseline (run or model directory); "
-                                                    "default: train a quick one into OUT/mlp_quick")
-    p.add_argument("--geo-frames", type=int, default=1500, help="scored frames of the geometric subsample (0: skip it)")
-    p.add_argument("--geo-segment", type=int, default=50, help="scored frames per geometric segment")
-    p.add_argument("--geo-burn-in", type=int, default=25, help="unscored frames streamed before each segment")
-    p.add_argument("--geo-slack-frames", type=int, default=300, help="extra geometric frames with slack threads")
-    p.add_argument("--levels", default=",".join(LEVELS), help="sensor levels to sweep ('' for none)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the re-applied sensor noise")
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    p.add_argument("--no-progress", action="store_true")
-    p.add_argument("-v", "--verbose", action="store_true")
-    return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``recog-eval``: 0 ok, 2 for a bad model, dataset or option (one line on stderr)."""
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    for name, v, lo in (("--max-frames", args.max_frames, 1), ("--geo-frames", args.geo_frames, 0),
-                        ("--geo-segment", args.geo_segment, 1), ("--geo-burn-in", args.geo_burn_in, 0),
-                        ("--geo-slack-frames", args.geo_slack_frames, 0), ("--threads", args.threads, 0)):
-        if v is not None and v < lo:
-            print(f"recog-eval: error: {name} must be >= {lo}, got {v}", file=sys.stderr)
-            return 2
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    levels = tuple(x.strip() for x in args.levels.split(",") if x.strip())
-    try:
-        doc = evaluate(args.model, args.data, args.out, split=args.split, max_frames=args.max_frames, mlp_path=args.mlp,
-                       geo_frames=args.geo_frames, geo_segment=args.geo_segment, geo_burn_in=args.geo_burn_in,
-                       geo_slack_frames=args.geo_slack_frames, levels=levels, seed=args.seed,
-                       progress=not args.no_progress)
-    except (ModelError, DatasetError, ConfigError, ValueError) as exc:
-        print(f"recog-eval: error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 2
-    methods = [m for m in ("model", "geometric", "mlp") if m in doc]
-    print(f"{doc['split']} split, {doc['n_frames']} frames ({doc['n_episodes']} episodes) side by side:")
-    for m in methods:
-        s = doc[m]
-        print(f"  {_LABELS[m]:>9}: mean {s['mean_mm']:.3f} mm, median {s['median_mm']:.3f} mm, p95 {s['p95_mm']:.3f} mm")
-    a = doc["all_frames"]["model"]
-    print(f"  LSTM over all {doc['n_frames_all']} frames: mean {a['mean_mm']:.3f}, median {a['median_mm']:.3f}, "
-          f"p95 {a['p95_mm']:.3f} mm")
-    imp = doc["improvement"]
-    if imp["overall"] is not None:
-        print(f"  LSTM vs better baseline ({imp['better_baseline']}): {100 * imp['overall']:.0f} % lower mean error"
-              + (f"; with slack threads ({imp['better_baseline_with_slack']}): {100 * imp['with_slack']:.0f} %"
-                 if imp["with_slack"] is not None else ""))
-    print(f"wrote {args.out / 'metrics.json'}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

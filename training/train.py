@@ -23,8 +23,6 @@ Read top to bottom: config -> data -> model -> optimiser and schedule -> checkpo
 
 from __future__ import annotations
 
-import argparse
-import contextlib
 import csv
 import dataclasses
 import json
@@ -33,15 +31,14 @@ import math
 import os
 import pathlib
 import random
-import sys
 import time
 
 import numpy as np
 import torch
 from torch import nn
 
-from recog import MLPBaseline, ModelError, ShapeLSTM, ShapeModel, save_model
-from simdata.dataset import Dataset, DatasetError
+from recog import MLPBaseline, ShapeLSTM, ShapeModel, save_model
+from simdata.dataset import Dataset
 
 from . import checkpoint as ckpt
 from .config import ConfigError, TrainConfig
@@ -630,78 +627,7 @@ def _summary(run, config, st: LoopState, sampler, window, n_params, train_set, v
     return doc
 
 
-# ============================================================================================ CLI
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="recog-train", description="Train a shape recogniser (ShapeLSTM or MLP baseline).")
-    p.add_argument("--data", help="dataset directory (simdata format); overrides data: of the config")
-    p.add_argument("--out", required=True, type=pathlib.Path, help="run directory")
-    p.add_argument("--config", type=pathlib.Path, help="YAML/TOML/JSON TrainConfig (default: built-in defaults)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from its newest checkpoint")
-    p.add_argument("--kind", choices=["lstm", "mlp"])
-    p.add_argument("--max-steps", type=int)
-    p.add_argument("--batch-size", type=int)
-    p.add_argument("--lr", type=float)
-    p.add_argument("--window", type=int)
-    p.add_argument("--stride", type=int)
-    p.add_argument("--burn-in", type=int, help="frames of each window left out of the loss")
-    p.add_argument("--warmup-steps", type=int)
-    p.add_argument("--hidden", type=int, help="model.hidden_size")
-    p.add_argument("--layers", type=int, help="model.num_layers")
-    p.add_argument("--neighbour-valves", action=argparse.BooleanOptionalAction, default=None,
-                   help="model.neighbour_valves")
-    p.add_argument("--eval-interval", type=int)
-    p.add_argument("--patience", type=int)
-    p.add_argument("--seed", type=int)
-    p.add_argument("--device", choices=["auto", "cpu", "cuda"])
-    p.add_argument("--threads", type=int, help="torch threads (0: torch's default)")
-    p.add_argument("--num-workers", type=int, help="threads reading episode files")
-    p.add_argument("--time-limit", type=float, dest="time_limit_s", help="stop after this many seconds of training")
-    p.add_argument("--stop-after", type=int, help="stop after this step with a checkpoint (schedule unchanged)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-    return p
+if __name__ == "__main__":  # `torchrun -m training.train ...` runs the recog-train command line
+    from training.cli import train_main
 
-
-def config_from_args(args) -> TrainConfig:
-    """The config of a command line: file (or the saved one on --resume, or defaults) + overrides."""
-    model = {"hidden_size": args.hidden, "num_layers": args.layers, "neighbour_valves": args.neighbour_valves}
-    overrides = {"data": args.data, "kind": args.kind, "max_steps": args.max_steps, "batch_size": args.batch_size,
-                 "lr": args.lr, "window": args.window, "stride": args.stride, "burn_in": args.burn_in,
-                 "warmup_steps": args.warmup_steps, "eval_interval": args.eval_interval,
-                 "patience": args.patience, "seed": args.seed, "device": args.device, "threads": args.threads,
-                 "num_workers": args.num_workers, "time_limit_s": args.time_limit_s,
-                 "model": {k: v for k, v in model.items() if v is not None} or None}
-    if args.config:
-        return TrainConfig.from_file(args.config, **overrides)
-    saved = args.out / "config.json"
-    if args.resume and saved.is_file():
-        return TrainConfig.from_file(saved, **overrides)
-    return TrainConfig().replace(**overrides)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``recog-train``: returns the exit status (0 ok, 2 bad config/data/checkpoint, 130 interrupted)."""
-    args = build_parser().parse_args(argv)
-    rank = int(os.environ.get("RANK", "0"))
-    level = logging.DEBUG if args.verbose else (logging.INFO if rank == 0 else logging.WARNING)
-    logging.basicConfig(level=level, format=f"%(levelname)s %(name)s{f'[{rank}]' if rank else ''}: %(message)s")
-    try:
-        config = config_from_args(args)
-        summary = train(config, args.out, resume=args.resume, stop_after=args.stop_after,
-                        progress=not args.no_progress)
-    except (ConfigError, DatasetError, ModelError, FloatingPointError) as exc:
-        print(f"recog-train: error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("recog-train: interrupted; a checkpoint was written, continue with --resume", file=sys.stderr)
-        return 130
-    if rank == 0:
-        best = summary["best_val_mean_mm"]
-        print(f"{summary['kind']}: {summary['step']} steps ({summary['stopped']}), "
-              f"{summary['train_time_s']:.0f} s training, best val "
-              f"{'n/a' if best is None else f'{best:.3f} mm'} at step {summary['best_step']}; model in {summary['model_dir']}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(train_main())
