@@ -41,6 +41,8 @@ WAIST = tuple(t6.NODE_INDEX[n] for n in ("A1^2", "B1^2", "C1^2", "A2^1", "B2^1",
 VERTICAL_BUMPERS = ("A1^2", "B1^2", "C1^2", "A2^1", "B2^1", "C2^1")
 MAX_MUSCLE_FORCE = 100.0  # N; only a clamp (Eq. 10 at 0.5 MPa is < 10 N over the working range)
 TOP = tuple(t6.NODE_INDEX[f"{x}2^2"] for x in t6.LETTERS)
+#: The strut that carries each unit's IMU, at its midpoint (``docs/robot.md``, "IMU").
+IMU_STRUT = "A1"
 BOTTOM = tuple(t6.NODE_INDEX[f"{x}1^1"] for x in t6.LETTERS)
 
 
@@ -77,6 +79,13 @@ class RobotConfig:
         s.
     control_dt : float
         Period of the pressure/muscle-gain update, s (a multiple of ``timestep``).
+    impratio : float
+        Ratio of frictional to normal constraint impedance (MuJoCo ``opt.impratio``).
+    noslip_iterations : int
+        MuJoCo's post-solve no-slip iterations.  Default 5: without them MuJoCo's regularised
+        friction lets gripping pads creep ~1.5 mm/s per newton of load far inside the friction
+        cone; 5 iterations remove the creep (< 0.01 mm/s at 1 N, ``tests/test_sim.py``) at a few
+        per cent of run time.  See ``docs/robot.md`` ("Friction without creep").
     gravity : bool
     contact_solref, contact_solimp, joint_solref, joint_solimp : tuple of float
     """
@@ -100,7 +109,7 @@ class RobotConfig:
     muscle_friction: str = "factor"
     friction_solref: tuple = (0.004, 1.0)
     friction_solimp: tuple = (0.9999, 0.99999, 0.001, 0.5, 2.0)
-    noslip_iterations: int = 0
+    noslip_iterations: int = 5
     gravity: bool = True
     contact_solref: tuple = (0.005, 1.0)
     contact_solimp: tuple = (0.9, 0.95, 0.001, 0.5, 2.0)
@@ -169,6 +178,9 @@ class RobotIndex:
     bumper_geoms : (n, k) int
     node_of_geom : dict[int, tuple[int, int]]
         Tip/bumper geom id -> (unit, node).
+    imu_sites : (n,) int
+    gyro_adr, accel_adr : (n, 3) int
+        ``sensordata`` indices of each unit's gyro and accelerometer.
     """
 
     strut_bodies: np.ndarray
@@ -179,6 +191,9 @@ class RobotIndex:
     robot_geoms: np.ndarray
     bumper_geoms: np.ndarray
     node_of_geom: dict
+    imu_sites: np.ndarray
+    gyro_adr: np.ndarray
+    accel_adr: np.ndarray
 
 
 def _name(unit: int, what: str) -> str:
@@ -255,6 +270,7 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
                                   gaintype=mujoco.mjtGain.mjGAIN_AFFINE, gainprm=[0.0] * 10,
                                   biastype=mujoco.mjtBias.mjBIAS_NONE,
                                   forcelimited=mujoco.mjtLimited.mjLIMITED_TRUE, forcerange=[-MAX_MUSCLE_FORCE, 0.0])
+    _add_imus(spec, nodes, axis, origin, config.n_units)
     _add_strut_stops(spec, nodes, geometry)
     for k in range(config.n_units - 1):
         for top, bottom in zip(TOP, BOTTOM):
@@ -263,6 +279,36 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
             spec.add_equality(type=mujoco.mjtEq.mjEQ_CONNECT, objtype=mujoco.mjtObj.mjOBJ_SITE,
                               name1=_name(k, t6.NODE_NAMES[top]), name2=_name(k + 1, t6.NODE_NAMES[bottom]),
                               solref=config.joint_solref, solimp=config.joint_solimp)
+
+
+def _add_imus(spec: mujoco.MjSpec, nodes: np.ndarray, axis: np.ndarray, origin: np.ndarray, n_units: int) -> None:
+    """One MEMS IMU per unit: a site at the midpoint of strut :data:`IMU_STRUT` with a gyro and an accelerometer.
+
+    Sensor frame: x along the strut (node X_1^1 -> X_1^2), z away from the robot's axis at rest,
+    y = z x x.  MuJoCo's ``gyro`` reads the strut's angular velocity and ``accelerometer`` its
+    specific force (acceleration minus gravity), both in that frame; ``simdata.sensors.ImuModel``
+    turns them into readings.
+    """
+    s = t6.STRUT_NAMES.index(IMU_STRUT)
+    a, b = t6.STRUTS[s]
+    for k in range(n_units):
+        x = nodes[k, b] - nodes[k, a]
+        x /= np.linalg.norm(x)
+        mid = 0.5 * (nodes[k, a] + nodes[k, b])
+        r = mid - origin
+        z = r - (r @ axis) * axis
+        z -= (z @ x) * x
+        z /= np.linalg.norm(z)
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, np.stack([x, np.cross(z, x), z], axis=1).ravel())
+        body = spec.body(_name(k, f"strut{IMU_STRUT}"))
+        site = _name(k, "imu")
+        body.add_site(name=site, pos=[0, 0, 0], quat=quat, size=[0.004, 0.003, 0.001],
+                      type=mujoco.mjtGeom.mjGEOM_BOX, rgba=[0.1, 0.6, 0.1, 1])
+        spec.add_sensor(name=_name(k, "gyro"), type=mujoco.mjtSensor.mjSENS_GYRO,
+                        objtype=mujoco.mjtObj.mjOBJ_SITE, objname=site)
+        spec.add_sensor(name=_name(k, "accel"), type=mujoco.mjtSensor.mjSENS_ACCELEROMETER,
+                        objtype=mujoco.mjtObj.mjOBJ_SITE, objname=site)
 
 
 def _add_strut_stops(spec: mujoco.MjSpec, nodes: np.ndarray, geometry: UnitGeometry) -> None:
@@ -325,7 +371,13 @@ def index_model(model: mujoco.MjModel, n_units: int) -> RobotIndex:
                         row.append(g)
         bumpers.append(row)
         geoms += [mujoco.mj_name2id(model, o.mjOBJ_GEOM, _name(k, f"rod{s}")) for s in t6.STRUT_NAMES]
+    def adr(what):
+        sid = ids(o.mjOBJ_SENSOR, [_name(k, what) for k in range(n_units)])
+        return model.sensor_adr[sid][:, None] + np.arange(3)
+
     return RobotIndex(
+        imu_sites=ids(o.mjOBJ_SITE, [_name(k, "imu") for k in range(n_units)]),
+        gyro_adr=adr("gyro"), accel_adr=adr("accel"),
         strut_bodies=strut, node_sites=sites,
         thread_tendons=np.array([ids(o.mjOBJ_TENDON, r) for r in thr]),
         muscle_tendons=np.array([[ids(o.mjOBJ_TENDON, p) for p in u] for u in mus]),
@@ -366,6 +418,9 @@ class Robot:
         self.valves = np.zeros((config.n_units, 2))
         self.pressure = np.zeros((config.n_units, 2))
         self._substeps = max(1, int(round(config.control_dt / model.opt.timestep)))
+        self._imu_adr = np.concatenate([self.idx.gyro_adr, self.idx.accel_adr], axis=1).ravel()
+        self._imu_sum = np.zeros(len(self._imu_adr))
+        self._imu_n = 0
         self._thr_t = self.idx.thread_tendons.ravel()
         self._mus_t, self._mus_a = self.idx.muscle_tendons.ravel(), self.idx.muscle_actuators.ravel()
         data.ctrl[self._mus_a] = 1.0
@@ -436,7 +491,28 @@ class Robot:
             self._set_muscle_gains(target + gap * (tau / dt) * (1.0 - decay))
             self.pressure = target + gap * decay
             mujoco.mj_step(m, d, nstep=k)
+            self._imu_sum += d.sensordata[self._imu_adr]  # the IMU's internal samples, one per period
+            self._imu_n += 1
             n -= k
+
+    def imu(self) -> tuple[np.ndarray, np.ndarray]:
+        """True IMU signals averaged since the last call (one sample per control period).
+
+        A MEMS IMU samples internally and its digital filter averages down to the output rate;
+        this is that boxcar over the control-period samples (the current value if none).
+
+        Returns
+        -------
+        gyro : (n_units, 3) float
+            Angular velocity of the IMU strut in its sensor frame, rad/s.
+        accel : (n_units, 3) float
+            Specific force (acceleration minus gravity) in the sensor frame, m/s^2.
+        """
+        v = self._imu_sum / self._imu_n if self._imu_n else self.data.sensordata[self._imu_adr]
+        self._imu_sum[:] = 0.0
+        self._imu_n = 0
+        v = v.reshape(self.config.n_units, 6)
+        return v[:, :3].copy(), v[:, 3:].copy()
 
     def node_positions(self) -> np.ndarray:
         """World positions of all nodes, ``(n_units, 12, 3) float``, m."""
@@ -476,4 +552,4 @@ def make_robot(config: RobotConfig = RobotConfig(), world=None, origin=None, rot
 
 
 __all__ = ["RobotConfig", "Robot", "RobotIndex", "add_robot", "build_spec", "make_robot", "rest_nodes_world",
-           "index_model", "configure_options"]
+           "index_model", "configure_options", "IMU_STRUT"]

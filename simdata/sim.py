@@ -1,17 +1,23 @@
 """The episode runner: the robot in a world, driven by a valve schedule, with divergence checks.
 
 :class:`Simulation` is what the locomotion experiments, the dataset generator and the mapper all
-step.  It places the robot at the world's entrance, lets it settle narrow (every unit on Pattern
-2, walls and gravity off, so it fits even a 150 mm passage), then restores walls and gravity and
-runs the schedule: the valve command is re-read every control period (``RobotConfig.control_dt``)
-and ``mj_step`` runs the steps in between.  Anything non-finite or any MuJoCo warning raises
-:class:`SimulationDiverged` naming the world, its seed and the time.
+step.  It builds the robot at the world's start, lets it settle narrow (every unit on Pattern 2,
+walls and gravity off), places it where it fits (the first candidate start at which every robot
+geom clears the walls by :data:`PLACEMENT_CLEARANCE`; rejected starts are logged), grips (walls
+on), switches gravity on and runs the schedule: the valve command is re-read every control period
+(``RobotConfig.control_dt``) and ``mj_step`` runs the steps in between.
+
+After settling and after every :meth:`Simulation.advance` the state is checked: anything
+non-finite, any MuJoCo warning, absurd speed, or a physically implausible contact state (a robot
+geom :data:`MAX_PENETRATION` deep in a wall, or a unit pressed by more than
+:data:`MAX_UNIT_FORCE` in all) raises :class:`SimulationDiverged` naming the world, its seed and
+the time, so no such episode is ever recorded.
 """
 
 from __future__ import annotations
 
 import logging
-from typing import Callable
+from typing import Callable, Iterable
 
 import mujoco
 import numpy as np
@@ -19,6 +25,7 @@ import numpy as np
 from . import frames
 from .materials import Materials
 from .robot import Robot, RobotConfig, build_spec, rest_nodes_world
+from .worlds import StartPose
 
 log = logging.getLogger(__name__)
 
@@ -28,17 +35,75 @@ Schedule = Callable[[float], np.ndarray]
 SETTLE_TIME = 1.5
 #: Speeds above this mean the integration has blown up, m/s (the robot crawls at mm/s).
 MAX_SPEED = 20.0
+#: Least gap between any robot geom and a wall when the settled (narrow) robot is placed, m.
+PLACEMENT_CLEARANCE = 0.003
+#: Deepest tolerated robot-wall penetration in any frame, m.  Normal crawling peaks at 0.5-1.3 mm
+#: (soft contacts, solref 5 ms); a pinched strut sits 2-10 mm deep (``docs/robot.md``).
+MAX_PENETRATION = 0.003
+#: Largest tolerated summed normal force of the world on one unit, N.  Muscles deliver a few N
+#: and a unit weighs 0.78 N; normal crawls stay below ~6 N per unit, jammed ones at 260-742 N.
+MAX_UNIT_FORCE = 20.0
+#: Per contact, the force above which it counts towards pressing a wall (``bilateral``), N.
+CONTACT_FORCE = 0.05
+#: Where the settled robot is wider than the passage (walls under ~160 mm), it is squeezed in:
+#: walls switched on soft and stiffened over this time, s (a hand pressing it in).
+SQUEEZE_TIME = 0.3
+#: Deepest overlap a squeeze may start from, m (box walls only: tiles could pinch a strut).
+MAX_SQUEEZE = 0.006
 
 
 class SimulationDiverged(RuntimeError):
-    """The simulation produced NaNs, MuJoCo warnings or absurd speeds."""
+    """The simulation produced NaNs, MuJoCo warnings, absurd speeds or implausible contact forces."""
+
+
+class PlacementError(SimulationDiverged):
+    """No candidate start leaves the settled robot clear of the walls."""
+
+
+def _frame(heading: np.ndarray, up: np.ndarray, roll: float) -> np.ndarray:
+    """Rest-robot frame -> world for a robot axis ``heading`` and roll reference ``up``."""
+    x, z = heading, up
+    c, s_ = np.cos(roll), np.sin(roll)
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, c, -s_], [0.0, s_, c]])
+    return np.stack([x, np.cross(z, x), z], axis=1) @ rx
+
+
+def start_line(world, s: float | None, length: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The straight line the robot is laid on when its rear end starts at arc length ``s``.
+
+    The least-squares line through the centre-line over ``[s, s + length]`` (the tangent at ``s``
+    on a straight stretch), so a straight robot sits as centrally as it can in a gentle bend.
+
+    Returns
+    -------
+    rear : (3,) float
+        Point of the line nearest the centre-line at ``s`` (the robot's rear end), m.
+    heading : (3,) float
+        Unit direction into the passage.
+    up : (3,) float
+        Unit roll reference perpendicular to ``heading`` (world up, or the frame normal where the
+        passage is vertical).
+    s : float
+        The arc length used (the world's default start for ``None``).
+    """
+    pose = world.start_pose(s)
+    ss = np.linspace(pose.s, min(pose.s + length, world.length), 16)
+    P, T, N, _ = world.pose_at(ss)
+    heading = pose.heading
+    if ss[-1] - ss[0] > 0.5 * length:
+        c = P.mean(axis=0)
+        d = np.linalg.svd(P - c)[2][0]
+        heading = d if d @ pose.heading > 0 else -d
+        rear = c + ((P[0] - c) @ heading) * heading
+    else:
+        rear = pose.position
+    up = np.array([0.0, 0.0, 1.0]) - heading[2] * heading
+    up = up / np.linalg.norm(up) if np.linalg.norm(up) > 0.1 else N[0] - (N[0] @ heading) * heading
+    return rear, heading, up / np.linalg.norm(up), pose.s
 
 
 def placement(world, config: RobotConfig, s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Origin and rotation that put the robot's rear end at arc length ``s`` of the centre-line.
-
-    The robot lies straight along the centre-line tangent there (``World.start_pose``), rolled
-    by ``config.roll`` from the world's up reference so its bumpers face the side walls.
+    """Origin and rotation that put the rest robot's rear end at arc length ``s`` (see :func:`start_line`).
 
     Returns
     -------
@@ -47,14 +112,10 @@ def placement(world, config: RobotConfig, s: float | None = None) -> tuple[np.nd
     rotation : (3, 3) float
         Rest-robot frame -> world.
     """
-    pose = world.start_pose(s)
-    half_h = 0.5 * np.ptp(rest_nodes_world(1)[0][:, 0])  # unit 0's rear triangle is h/2 behind its centroid
-    x, z = pose.heading, pose.up
-    c, s_ = np.cos(config.roll), np.sin(config.roll)
-    roll = np.array([[1.0, 0.0, 0.0], [0.0, c, -s_], [0.0, s_, c]])
-    R = np.stack([x, np.cross(z, x), z], axis=1) @ roll
-    origin = pose.position + half_h * x
-    return origin, R
+    rest = rest_nodes_world(config.n_units)
+    rear, heading, up, _ = start_line(world, s, float(np.ptp(rest[..., 0])))
+    half_h = 0.5 * np.ptp(rest[0][:, 0])  # unit 0's rear triangle is h/2 behind its centroid
+    return rear + half_h * heading, _frame(heading, up, config.roll)
 
 
 class Simulation:
@@ -67,19 +128,26 @@ class Simulation:
         ``schedule(t) -> (n_units, 2)`` valve commands, t in s from the end of settling.
     config : RobotConfig
     materials : Materials, optional
-    start_s : float, optional
-        Arc length of the robot's rear end (default: the world's start).
+    start_s : float or sequence of float, optional
+        Arc length of the robot's rear end (default: the world's start).  A sequence gives
+        candidates, tried in order: the first where the settled robot clears the walls by
+        :data:`PLACEMENT_CLEARANCE` is used (the others are logged as rejected);
+        :class:`PlacementError` if none does.
     settle : float
         Settling time, s (not part of the episode).
+    sanity : bool
+        Check the contact state for physical plausibility (:data:`MAX_PENETRATION`,
+        :data:`MAX_UNIT_FORCE`) after settling and after every :meth:`advance`.
     """
 
     def __init__(self, world, schedule: Schedule, config: RobotConfig = RobotConfig(),
-                 materials: Materials | None = None, start_s: float | None = None, settle: float = SETTLE_TIME):
-        self.world, self.schedule, self.config = world, schedule, config
+                 materials: Materials | None = None, start_s: float | Iterable[float] | None = None,
+                 settle: float = SETTLE_TIME, sanity: bool = True):
+        self.world, self.schedule, self.config, self.sanity = world, schedule, config, sanity
         self.label = f"world {world.name!r} seed {world.seed}"
-        origin, rotation = placement(world, config, start_s)
-        self._start = world.start_pose(start_s)
-        spec = build_spec(config, world, origin, rotation, materials)
+        candidates = [None] if start_s is None else [float(x) for x in np.atleast_1d(start_s)]
+        origin, self._rotation = placement(world, config, candidates[0])
+        spec = build_spec(config, world, origin, self._rotation, materials)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         mujoco.mj_forward(self.model, self.data)
@@ -96,15 +164,83 @@ class Simulation:
         for g, (k, n) in idx.node_of_geom.items():
             self.node_of_geom[g] = n
         self.world_geoms = np.flatnonzero(self.unit_of_geom < 0)
+        self.is_floor = np.zeros(m.ngeom, dtype=bool)
+        fid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        if fid >= 0:
+            self.is_floor[fid] = True
+        self._free_adr = m.jnt_qposadr[np.flatnonzero(m.jnt_type == mujoco.mjtJoint.mjJNT_FREE)]
+        self._clearance_points = self._geom_samples()
         self.t0 = self.data.time  # so that a divergence while settling reports its time
-        self._settle(settle)
+        self._settle(settle, candidates)
         self.t0 = self.data.time
         self.start_progress = self.progress()
 
-    # -- running -----------------------------------------------------------------------------
+    # -- placing -----------------------------------------------------------------------------
 
-    def _settle(self, duration: float) -> None:
-        """Narrow (Pattern 2, walls and gravity off), recentre, grip (Pattern 1, walls on), gravity on.
+    def _geom_samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Robot collision geoms as spheres: (geom, offset along its axis, radius) per sample."""
+        m = self.model
+        geoms, offs, rads = [], [], []
+        for g in np.flatnonzero((self.unit_of_geom >= 0) & (m.geom_contype & 2 > 0)):
+            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                for u in np.linspace(-1.0, 1.0, 9):
+                    geoms.append(g), offs.append(u * m.geom_size[g, 1]), rads.append(m.geom_size[g, 0])
+            else:
+                geoms.append(g), offs.append(0.0), rads.append(m.geom_size[g, 0])
+        return np.array(geoms), np.array(offs), np.array(rads)
+
+    def clearance(self) -> float:
+        """Smallest gap between a robot geom and a wall now, m (negative: overlap; floor excluded).
+
+        From :meth:`World.wall_distance` of points along every robot collision geom (exact on
+        straight stretches, first order in radius / bend radius elsewhere).
+        """
+        g, off, rad = self._clearance_points
+        d = self.data
+        axis = d.geom_xmat[g].reshape(-1, 3, 3)[:, :, 2]
+        pts = d.geom_xpos[g] + off[:, None] * axis
+        return float(np.min(self.world.wall_distance(pts, floor=False) - rad))
+
+    def _rigid_move(self, rotation: np.ndarray, pivot: np.ndarray, shift: np.ndarray) -> None:
+        """Move every strut body rigidly: p -> rotation (p - pivot) + pivot + shift; velocities zeroed."""
+        d = self.data
+        qrot = np.zeros(4)
+        mujoco.mju_mat2Quat(qrot, np.ascontiguousarray(rotation).ravel())
+        for a in self._free_adr:
+            d.qpos[a:a + 3] = rotation @ (d.qpos[a:a + 3] - pivot) + pivot + shift
+            q = np.zeros(4)
+            mujoco.mju_mulQuat(q, qrot, d.qpos[a + 3:a + 7].copy())
+            d.qpos[a + 3:a + 7] = q
+        d.qvel[:] = 0.0
+        mujoco.mj_forward(self.model, d)
+
+    def _place(self, s: float | None) -> float:
+        """Lay the settled robot on :func:`start_line` at ``s``; returns the arc length used.
+
+        Its rear end goes to the line's rear point, its axis onto the line, its bumpers face the
+        side walls, and in open worlds its lowest geom sits 2 mm above the floor.
+        """
+        m, d = self.model, self.data
+        robot = self.unit_of_geom >= 0
+        reach = np.where(m.geom_type == mujoco.mjtGeom.mjGEOM_SPHERE, m.geom_size[:, 0], 0.0)[robot]
+        X = self.robot.node_positions()
+        length = float(np.ptp(X.reshape(-1, 3) @ self._rotation[:, 0])) + 0.05
+        rear, heading, up, s_used = start_line(self.world, s, length)
+        self._start = StartPose(position=rear, heading=heading, up=up, s=s_used)
+        target = _frame(heading, up, self.config.roll)
+        self._rigid_move(target @ self._rotation.T, self.centroid(), np.zeros(3))
+        self._rotation = target
+        pts = d.geom_xpos[robot]
+        off = self.centroid() - rear
+        delta = -(off - (off @ heading) * heading)  # axis onto the line
+        delta += (rear @ heading - np.min(pts @ heading - reach)) * heading  # rear end at the start
+        if self.world.kind == "open":
+            delta[2] = self.world.floor_z + 0.002 - np.min(pts[:, 2] - reach)
+        self._rigid_move(np.eye(3), np.zeros(3), delta)
+        return s_used
+
+    def _settle(self, duration: float, candidates: list) -> None:
+        """Narrow (Pattern 2, walls and gravity off), place, grip (Pattern 1, walls on), gravity on.
 
         Like a researcher placing the robot in the passage and pressurising it before the gait.
         """
@@ -118,38 +254,44 @@ class Simulation:
         narrow[:, 1] = 1.0
         self.robot.set_valves(narrow)
         self.robot.step(int(round(duration / m.opt.timestep)))
-        self._recentre()
+        squeeze = self._choose_start(candidates)
         m.geom_contype[self.world_geoms] = contype
         m.geom_conaffinity[self.world_geoms] = conaff
         self.robot.set_valves(1.0 - narrow)
-        self.robot.step(int(round(duration / m.opt.timestep)))
+        n = int(round(duration / m.opt.timestep))
+        if squeeze:
+            # soft walls stiffened over SQUEEZE_TIME: they press the too-wide robot in gently
+            solref = m.geom_solref[self.world_geoms].copy()
+            k = max(1, int(round(SQUEEZE_TIME / m.opt.timestep / 10)))
+            for w in np.linspace(1.0, 0.0, 10):
+                m.geom_solref[self.world_geoms, 0] = solref[:, 0] + w * 0.1
+                self.robot.step(k)
+                n -= k
+            m.geom_solref[self.world_geoms] = solref
+        self.robot.step(max(n, 1))
         m.opt.gravity[:] = gravity
         self.check()
 
-    def _recentre(self) -> None:
-        """Move the settled (longer, narrower) robot rigidly so it starts clear of every wall.
-
-        Its rear end goes to the start pose along the heading, its axis onto the centre-line, and
-        in open worlds its lowest geom 2 mm above the floor.
-        """
-        m, d = self.model, self.data
-        mujoco.mj_forward(m, d)
-        robot = self.unit_of_geom >= 0
-        reach = np.where(m.geom_type == mujoco.mjtGeom.mjGEOM_SPHERE, m.geom_size[:, 0], 0.0)[robot]
-        pts = d.geom_xpos[robot]
-        start, heading = self._start.position, self._start.heading
-        centroid = self.centroid()
-        off = centroid - start
-        delta = -(off - (off @ heading) * heading)  # axis onto the centre-line
-        delta += (start @ heading - np.min(pts @ heading - reach)) * heading  # rear end at the start
-        if self.world.kind == "open":
-            delta[2] = self.world.floor_z + 0.002 - np.min(pts[:, 2] - reach)
-        jnt = np.flatnonzero(m.jnt_type == mujoco.mjtJoint.mjJNT_FREE)
-        adr = m.jnt_qposadr[jnt]
-        for a in adr:
-            d.qpos[a:a + 3] += delta
-        d.qvel[:] = 0.0
-        mujoco.mj_forward(m, d)
+    def _choose_start(self, candidates: list) -> bool:
+        """Place the robot at the first candidate start where it fits; returns whether it must be squeezed."""
+        best = -np.inf
+        for s in candidates:
+            s_used = self._place(s)
+            gap = self.clearance()
+            if gap >= PLACEMENT_CLEARANCE:
+                self.start_s = s_used
+                return False
+            half = float(self.world.radius_at(s_used))
+            if self.world.kind == "open" and gap > -MAX_SQUEEZE and gap < PLACEMENT_CLEARANCE:
+                log.info("%s: passage (half-width %.1f mm) narrower than the settled robot: squeezing it in "
+                         "from %.1f mm of overlap", self.label, 1000 * half, -1000 * gap)
+                self.start_s = s_used
+                return True
+            best = max(best, gap)
+            log.info("%s: start s = %.3f m rejected: the robot would be %.1f mm from the wall (needs %.1f mm)",
+                     self.label, s_used, 1000 * gap, 1000 * PLACEMENT_CLEARANCE)
+        raise PlacementError(f"no safe start in {self.label}: {len(candidates)} candidate(s) tried, best clearance "
+                             f"{1000 * best:.1f} mm (needs {1000 * PLACEMENT_CLEARANCE:.0f} mm)")
 
     @property
     def time(self) -> float:
@@ -165,7 +307,8 @@ class Simulation:
         self.check()
 
     def check(self) -> None:
-        """Raise :class:`SimulationDiverged` on non-finite state, MuJoCo warnings or absurd speed."""
+        """Raise :class:`SimulationDiverged` on non-finite state, MuJoCo warnings, absurd speed or,
+        with ``sanity``, an implausible contact state (:meth:`sanity_figures` beyond the bounds)."""
         d = self.data
         reason = None
         counts = d.warning.number  # one array read: iterating the structs costs ~70 us
@@ -176,8 +319,100 @@ class Simulation:
             reason = "non-finite state (NaN/inf)"
         elif np.max(np.abs(d.qvel)) > MAX_SPEED / 0.01:  # angular velocities count too: be generous
             reason = f"speed above {MAX_SPEED} m/s"
+        elif self.sanity:
+            pen, force = self.sanity_figures()
+            k = int(np.argmax(force))
+            if pen > MAX_PENETRATION:
+                reason = (f"physically implausible contact: a robot geom is {1000 * pen:.1f} mm inside a wall "
+                          f"(bound {1000 * MAX_PENETRATION:.0f} mm)")
+            elif force[k] > MAX_UNIT_FORCE:
+                reason = (f"physically implausible contact: unit {k} is pressed by {force[k]:.0f} N "
+                          f"(bound {MAX_UNIT_FORCE:.0f} N per unit)")
         if reason:
             raise SimulationDiverged(f"simulation diverged in {self.label} at t = {self.time:.3f} s: {reason}")
+
+    def _world_contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Robot-world contacts now: (contact ids, robot side 0/1, robot geom, world geom)."""
+        d = self.data
+        n = d.ncon
+        if n == 0:
+            e = np.zeros(0, dtype=np.int64)
+            return e, e, e, e
+        geom = np.asarray(d.contact.geom[:n])
+        u = self.unit_of_geom[geom]
+        keep = np.flatnonzero((u[:, 0] < 0) ^ (u[:, 1] < 0))  # exactly one side is the robot
+        side = np.where(u[keep, 0] >= 0, 0, 1)
+        g = geom[keep]
+        rows = np.arange(len(keep))
+        return keep, side, g[rows, side], g[rows, 1 - side]
+
+    def _normal_forces(self, ids: np.ndarray) -> np.ndarray:
+        """Normal force of contacts ``ids``, N (elliptic cones: the first row of each contact)."""
+        addr = np.asarray(self.data.contact.efc_address[:self.data.ncon])[ids]
+        return np.where(addr >= 0, self.data.efc_force[np.maximum(addr, 0)], 0.0).clip(min=0.0)
+
+    def sanity_figures(self) -> tuple[float, np.ndarray]:
+        """The physical-sanity figures now.
+
+        Returns
+        -------
+        penetration : float
+            Deepest robot-world penetration (floor included), m (0 if none).
+        unit_force : (n_units,) float
+            Summed normal force of the world (walls and floor) on each unit, N.
+        """
+        ids, _, rg, _ = self._world_contacts()
+        U = self.config.n_units
+        if len(ids) == 0:
+            return 0.0, np.zeros(U)
+        dist = np.asarray(self.data.contact.dist[:self.data.ncon])[ids]
+        force = np.bincount(self.unit_of_geom[rg], weights=self._normal_forces(ids), minlength=U)
+        return float(max(0.0, -dist.min())), force
+
+    def contact_truth(self) -> dict:
+        """Per-unit contact labels now (walls only: floor contacts are left out).
+
+        Returns
+        -------
+        dict with, each ``(n_units,)``:
+            ``unit_force`` float, N: summed wall normal force on the unit;
+            ``bilateral`` bool: the walls press it from opposite sides (two contacts above
+            :data:`CONTACT_FORCE` whose normals are more than 120 degrees apart);
+            ``pad_slip`` float, m/s: tangential speed of the robot's material points at its wall
+            contacts, weighted by their normal forces (0 where the unit touches no wall);
+            ``penetration`` float, m: its deepest wall penetration (0 if none).
+        """
+        m, d = self.model, self.data
+        U = self.config.n_units
+        out = {"unit_force": np.zeros(U), "bilateral": np.zeros(U, dtype=bool), "pad_slip": np.zeros(U),
+               "penetration": np.zeros(U)}
+        ids, side, rg, wg = self._world_contacts()
+        wall = ~self.is_floor[wg]
+        ids, side, rg = ids[wall], side[wall], rg[wall]
+        if len(ids) == 0:
+            return out
+        f = self._normal_forces(ids)
+        unit = self.unit_of_geom[rg]
+        con = d.contact
+        normal = np.asarray(con.frame[:d.ncon])[ids, :3] * np.where(side == 0, -1.0, 1.0)[:, None]  # wall -> robot
+        pos = np.asarray(con.pos[:d.ncon])[ids]
+        # velocity of the robot's material point at the contact (the walls are static)
+        body = m.geom_bodyid[rg]
+        v = np.empty((len(ids), 6))
+        for i, b in enumerate(body):
+            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, int(b), v[i], 0)
+        lin = v[:, 3:] + np.cross(v[:, :3], pos - d.xipos[body])  # [rot, lin] at the body's centre of mass
+        vt = lin - np.sum(lin * normal, axis=1, keepdims=True) * normal
+        slip = np.linalg.norm(vt, axis=1)
+        out["unit_force"] = np.bincount(unit, weights=f, minlength=U)
+        wsum = np.bincount(unit, weights=f * slip, minlength=U)
+        out["pad_slip"] = np.divide(wsum, out["unit_force"], out=np.zeros(U), where=out["unit_force"] > 0)
+        dist = np.asarray(con.dist[:d.ncon])[ids]
+        np.maximum.at(out["penetration"], unit, -dist)
+        for k in np.unique(unit[f > CONTACT_FORCE]):
+            nk = normal[(unit == k) & (f > CONTACT_FORCE)]
+            out["bilateral"][k] = len(nk) >= 2 and float(np.min(nk @ nk.T)) < -0.5
+        return out
 
     # -- observations ------------------------------------------------------------------------
 
@@ -211,7 +446,7 @@ class Simulation:
         return float(self.world.nearest_centerline(self.centroid()[None])[0][0])
 
     def contacts(self) -> dict:
-        """Robot-wall contacts now.
+        """Robot-world contacts now (walls and floor).
 
         Returns
         -------
@@ -221,26 +456,13 @@ class Simulation:
             ``geom`` (c,) int (the world geom).
         """
         d = self.data
-        n = d.ncon
-        if n == 0:
-            z = np.zeros((0, 3))
-            e = np.zeros(0, dtype=np.int64)
-            return {"pos": z, "normal": z.copy(), "force": np.zeros(0), "unit": e, "node": e.copy(), "geom": e.copy()}
+        ids, side, rg, wg = self._world_contacts()
         con = d.contact
-        geom = np.asarray(con.geom[:n])
-        u = self.unit_of_geom[geom]
-        keep = (u[:, 0] < 0) ^ (u[:, 1] < 0)  # exactly one side is the robot
-        geom, u = geom[keep], u[keep]
-        robot_side = np.where(u[:, 0] >= 0, 0, 1)
-        rows = np.arange(len(geom))
-        rg = geom[rows, robot_side]
-        wg = geom[rows, 1 - robot_side]
-        normal = np.asarray(con.frame[:n])[keep, :3].copy()
-        normal[robot_side == 0] *= -1.0  # MuJoCo's normal points from geom1 to geom2
-        addr = np.asarray(con.efc_address[:n])[keep]
-        force = np.where(addr >= 0, d.efc_force[np.maximum(addr, 0)], 0.0)  # elliptic cone: row 0 = normal
-        return {"pos": np.asarray(con.pos[:n])[keep].copy(), "normal": normal, "force": force,
-                "unit": self.unit_of_geom[rg], "node": self.node_of_geom[rg], "geom": wg}
+        n = d.ncon
+        normal = np.asarray(con.frame[:n])[ids, :3].reshape(-1, 3) * np.where(side == 0, -1.0, 1.0)[:, None]
+        return {"pos": np.asarray(con.pos[:n])[ids].reshape(-1, 3).copy(), "normal": normal,
+                "force": self._normal_forces(ids), "unit": self.unit_of_geom[rg], "node": self.node_of_geom[rg],
+                "geom": wg}
 
     def gripping_units(self, min_force: float = 0.01) -> np.ndarray:
         """Units pressed against opposite walls now, ``(n_units,) bool``.
@@ -258,4 +480,5 @@ class Simulation:
         return out
 
 
-__all__ = ["Simulation", "SimulationDiverged", "placement", "SETTLE_TIME"]
+__all__ = ["Simulation", "SimulationDiverged", "PlacementError", "placement", "start_line", "SETTLE_TIME",
+           "PLACEMENT_CLEARANCE", "MAX_PENETRATION", "MAX_UNIT_FORCE"]

@@ -487,10 +487,11 @@ class World:
             inside_span=inside,
         )
 
-    def wall_distance(self, points: np.ndarray) -> np.ndarray:
+    def wall_distance(self, points: np.ndarray, floor: bool = True) -> np.ndarray:
         """Distance from points to the wall within their cross-section, positive inside.
 
-        Open worlds: ``min(half_spacing - |lateral offset|, z - floor_z)``.  Tubes: the wall radius
+        Open worlds: ``min(half_spacing - |lateral offset|, z - floor_z)`` (``floor=False``: the
+        lateral term only).  Tubes: the wall radius
         of the (piecewise planar) cross-section in the point's direction minus the point's distance
         from the centre-line.  Exact on straight sections; first order in ``radius / bend radius``
         elsewhere.
@@ -499,6 +500,8 @@ class World:
         ----------
         points : (m, 3) float
             Query points, m.
+        floor : bool
+            Open worlds: count the floor as a wall.
 
         Returns
         -------
@@ -512,7 +515,7 @@ class World:
         if self.kind == "open":
             lateral = _unit(np.cross(_UP, t))
             d = q.radius - np.abs(np.sum(rel * lateral, axis=1))
-            return np.minimum(d, p[:, 2] - float(self.floor_z))
+            return np.minimum(d, p[:, 2] - float(self.floor_z)) if floor else d
         x = np.sum(rel * nrm, axis=1)
         y = np.sum(rel * b, axis=1)
         rho = np.hypot(x, y)
