@@ -111,6 +111,10 @@ def _inspect(args) -> int:
     except DatasetError as exc:
         print(f"simdata inspect: error: {exc}", file=sys.stderr)
         return 1
+    if "sanity" in report:
+        from .sim import MAX_PENETRATION, MAX_UNIT_FORCE
+
+        report["sanity"]["bounds"] = {"penetration_mm": 1000 * MAX_PENETRATION, "unit_force_N": MAX_UNIT_FORCE}
     print(json.dumps(report, indent=1, default=str) if args.json else _summary(report))
     return 0
 

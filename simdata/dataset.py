@@ -41,7 +41,7 @@ from . import t6
 log = logging.getLogger(__name__)
 
 FORMAT = "tensegrity-crawl"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 INFO_FILE = "info.json"
 EPISODE_DIR = "episodes"
 SPLITS = ("train", "val", "test")
@@ -115,6 +115,19 @@ FEATURES: dict[str, Feature] = {f.name: f for f in (
     Feature("contacts/force", "float32", ("C",), "N", "normal contact force"),
     Feature("contacts/unit", "int16", ("C",), "1", "unit index of the robot body in contact"),
     Feature("contacts/node", "int16", ("C",), "1", "node index in contact, -1 = on a strut's rod"),
+    Feature("imu/gyro", "float32", ("T", "U", 3), "rad/s",
+            "IMU gyro readings (simdata.sensors.ImuModel), sensor frame of the unit's IMU strut (simdata.robot._add_imus)"),
+    Feature("imu/accel", "float32", ("T", "U", 3), "m/s^2",
+            "IMU accelerometer readings: specific force (acceleration minus gravity), sensor frame"),
+    Feature("imu/gyro_true", "float32", ("T", "U", 3), "rad/s", "true angular velocity of the IMU strut, frame mean"),
+    Feature("imu/accel_true", "float32", ("T", "U", 3), "m/s^2", "true specific force at the IMU site, frame mean"),
+    Feature("contact_truth/unit_force", "float32", ("T", "U"), "N",
+            "summed wall normal force on the unit (floor excluded; simdata.sim.Simulation.contact_truth)"),
+    Feature("contact_truth/bilateral", "uint8", ("T", "U"), "1",
+            "1 where the walls press the unit from opposite sides (two contacts > 0.05 N, normals > 120 deg apart)"),
+    Feature("contact_truth/pad_slip", "float32", ("T", "U"), "m/s",
+            "tangential slip speed of the unit's wall contacts, weighted by normal force (0 without contact)"),
+    Feature("contact_truth/penetration", "float32", ("T", "U"), "m", "deepest wall penetration of the unit (0 if none)"),
     Feature("world/centerline", "float64", ("n", 3), "m", "world centre line samples"),
     Feature("world/arclength", "float64", ("n",), "m", "arc length of each centre-line sample"),
     Feature("world/radius", "float64", ("n",), "m", "nominal passage radius at each centre-line sample"),
@@ -271,6 +284,11 @@ def _check_semantics(a: dict[str, np.ndarray], sizes: dict[str, int], where: str
             raise DatasetError(f"{where}: contacts/normal are not unit vectors (|n| - 1 up to {np.max(np.abs(norm - 1.0)):.3g})")
         if np.any(a["contacts/force"] < 0):
             raise DatasetError(f"{where}: contacts/force has negative normal forces")
+    for name in ("contact_truth/unit_force", "contact_truth/pad_slip", "contact_truth/penetration"):
+        if a[name].size and a[name].min() < 0:
+            raise DatasetError(f"{where}: {name} has negative values")
+    if a["contact_truth/bilateral"].size and a["contact_truth/bilateral"].max() > 1:
+        raise DatasetError(f"{where}: contact_truth/bilateral must be 0 or 1")
     v = a["valves"]
     if v.size and (v.min() < 0 or v.max() > 1):
         raise DatasetError(f"{where}: valves outside 0..1 (got {v.min()} .. {v.max()})")
@@ -790,6 +808,17 @@ def inspect_dataset(root, verify_checksums: bool = True) -> dict:
                "mean": (s["sum"] / s["count"] if s["count"] else None), "count": s["count"], "nan": s["nan"]}
         for name, s in stats.items()}
     summary["nan_total"] = sum(s["nan"] for s in stats.values())
+    feats = summary["features"]
+    if feats.get("contact_truth/unit_force", {}).get("count"):
+        ct = {k.split("/")[1]: feats[k] for k in feats if k.startswith("contact_truth/")}
+        summary["contact_truth"] = {
+            "unit_force_N": [ct["unit_force"]["min"], ct["unit_force"]["max"]],
+            "bilateral_share": ct["bilateral"]["mean"],
+            "pad_slip_mm_s": [1000 * ct["pad_slip"]["min"], 1000 * ct["pad_slip"]["max"]],
+            "penetration_mm": [1000 * ct["penetration"]["min"], 1000 * ct["penetration"]["max"]]}
+        summary["sanity"] = {"max_penetration_mm": 1000 * ct["penetration"]["max"],
+                             "max_unit_force_N": ct["unit_force"]["max"],
+                             "replaced_episodes": len(info.get("replaced", []))}
     log.info("%s: %d episodes, %d frames, %.1f s simulated", root, summary["n_episodes"],
              summary["total_frames"], summary["total_seconds"])
     return summary

@@ -26,13 +26,14 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from . import __version__, dataset, frames, worlds
+from . import __version__, dataset, worlds
 from .gait import TravellingWave
 from .materials import Materials, load_materials
 from .params import GEOMETRY, MPA
 from .robot import RobotConfig
-from .sensors import sensor_model
-from .sim import Simulation, SimulationDiverged
+from .record import record
+from .sensors import imu_model, sensor_model
+from .sim import SimulationDiverged
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +43,8 @@ DATA_WORLDS = ("cave", "pipe", "channel", "walls", "vertical")
 
 START_MARGIN = 0.9
 """Room kept ahead of a random start, m: the robot (~0.45 m) plus the most a 20 s episode travels."""
+START_CANDIDATES = 24
+"""Random starts drawn per episode; the simulator keeps the first where the robot fits (logged)."""
 
 
 class ConfigError(ValueError):
@@ -78,8 +81,9 @@ class GenerateConfig:
         Centre-line length of tube/cave worlds, m.
     random_start : bool
         Start the robot's rear end at a uniform arc length in
-        ``[worlds.DEFAULT_START_S, world_length - START_MARGIN]`` (walls, pipes, caves) instead of
-        at the entrance: a 20 s episode covers only 0.1-0.4 m, so without it every episode would
+        ``[worlds.DEFAULT_START_S, length - START_MARGIN]`` (every world but the vertical pipe,
+        which starts on its floor) instead of at the entrance, redrawn (up to
+        :data:`START_CANDIDATES` times, logged) where the robot does not fit: a 20 s episode covers only 0.1-0.4 m, so without it every episode would
         stay in the 0.75 m straight lead-in and the bends, narrowings and rough sections of the
         world would never be seen in training.
     period, delay, supply_mpa : (2,) float
@@ -203,6 +207,7 @@ class EpisodeSpec:
     rubber_scale: float
     gmax_scale: float
     sensor_seed: int
+    start_u: tuple = ()
 
     @property
     def split(self) -> str:
@@ -221,10 +226,7 @@ def draw_episode(config: GenerateConfig, index: int, attempt: int = 0) -> Episod
     elif world == "walls":
         params["spacing"] = round(u((0.15, 0.21)), 4)
         params["length"] = config.world_length
-    if config.random_start and world in ("cave", "pipe", "walls"):
-        hi = max(worlds.DEFAULT_START_S, config.world_length - START_MARGIN)
-        params["start_s"] = round(u((worlds.DEFAULT_START_S, hi)), 3)
-    elif world == "channel":
+    if world == "channel":
         params.update(spacing=round(u((0.17, 0.21)), 4), bend_radius=round(u((0.45, 0.9)), 3),
                       angle_deg=round(u((30.0, 120.0)), 1), turn=str(rng.choice(["left", "right"])))
     elif world == "vertical":
@@ -239,7 +241,9 @@ def draw_episode(config: GenerateConfig, index: int, attempt: int = 0) -> Episod
     return EpisodeSpec(index=index, attempt=attempt, world=world, world_seed=world_seed, world_params=params,
                        period=period, delay=delay, supply_pressure=robot["supply_pressure"], robot=robot,
                        rubber_scale=u(config.rubber_scale), gmax_scale=u(config.gmax_scale),
-                       sensor_seed=int(rng.integers(2**31 - 1)))
+                       sensor_seed=int(rng.integers(2**31 - 1)),
+                       start_u=tuple(float(x) for x in rng.random(START_CANDIDATES)) if (
+                           config.random_start and world != "vertical") else ())
 
 
 def _materials(spec: EpisodeSpec) -> Materials:
@@ -250,6 +254,18 @@ def _materials(spec: EpisodeSpec) -> Materials:
     return Materials(rubber=rubber, muscle=muscle)
 
 
+def start_candidates(world, spec: EpisodeSpec) -> list[float] | None:
+    """The episode's candidate starts in ``world`` (``None``: the world's default start).
+
+    Uniform draws ``spec.start_u`` mapped to ``[worlds.DEFAULT_START_S, length - START_MARGIN]``,
+    tried in order by :class:`simdata.sim.Simulation`, which keeps the first where the robot fits.
+    """
+    if not spec.start_u:
+        return None
+    hi = max(worlds.DEFAULT_START_S, world.length - START_MARGIN)
+    return [round(worlds.DEFAULT_START_S + u * (hi - worlds.DEFAULT_START_S), 3) for u in spec.start_u]
+
+
 def simulate_episode(config: GenerateConfig, spec: EpisodeSpec) -> tuple[dict, dict]:
     """Run one episode and return ``(arrays, attrs)`` in the dataset layout (raises on divergence)."""
     world = worlds.make_world(spec.world, seed=spec.world_seed, **spec.world_params)
@@ -258,56 +274,18 @@ def simulate_episode(config: GenerateConfig, spec: EpisodeSpec) -> tuple[dict, d
         robot_kw["bumper_nodes"] = tuple(robot_kw["bumper_nodes"])
     rconf = RobotConfig(**robot_kw)
     gait = TravellingWave(rconf.n_units, spec.period, spec.delay, reverse=True)
-    sim = Simulation(world, gait, rconf, materials=_materials(spec))
-    sim.label = f"world {world.name!r} seed {world.seed} (episode {spec.index}, attempt {spec.attempt})"
-    n = int(round(config.duration * config.rate))
-    dt = 1.0 / config.rate
-    U = rconf.n_units
-    rec = {k: [] for k in ("time", "thread/length", "valves", "pressure", "nodes/world")}
-    cons = {k: [] for k in ("pos", "normal", "force", "unit", "node")}
-    start = [0]
-    for i in range(n):
-        if i:
-            sim.advance(dt)
-        rec["time"].append(sim.time)
-        rec["thread/length"].append(sim.thread_lengths())
-        rec["valves"].append(sim.robot.valves.copy())
-        rec["pressure"].append(sim.robot.pressure.copy())
-        rec["nodes/world"].append(sim.nodes())
-        c = sim.contacts()
-        for k in cons:
-            cons[k].append(c[k])
-        start.append(start[-1] + len(c["force"]))
-    lengths = np.array(rec["thread/length"])
-    X = np.array(rec["nodes/world"])
-    R, t = frames.unit_pose(X)
-    shape = np.einsum("tkji,tknj->tkni", R, X - t[..., None, :])
-    sensor = sensor_model(config.sensor)
-    readings = sensor.apply(lengths, config.rate, np.random.default_rng(spec.sensor_seed))
-    mesh = world.truth_mesh()
-    arrays = {
-        "time": np.array(rec["time"]),
-        "thread/reading": readings, "thread/length": lengths,
-        "valves": np.array(rec["valves"]), "pressure": np.array(rec["pressure"]),
-        "nodes/world": X, "nodes/unit": shape, "pose/rotation": R, "pose/translation": t,
-        "contacts/start": np.array(start, dtype=np.int64),
-        "contacts/pos": np.concatenate(cons["pos"]).reshape(-1, 3),
-        "contacts/normal": np.concatenate(cons["normal"]).reshape(-1, 3),
-        "contacts/force": np.maximum(np.concatenate(cons["force"]), 0.0),
-        "contacts/unit": np.concatenate(cons["unit"]).astype(np.int16),
-        "contacts/node": np.concatenate(cons["node"]).astype(np.int16),
-        "world/centerline": world.centerline, "world/arclength": world.arclength, "world/radius": world.radius,
-        "world/mesh_vertices": np.asarray(mesh.vertices), "world/mesh_faces": np.asarray(mesh.faces),
-    }
-    assert arrays["time"].shape[0] == n and U == X.shape[1]
+    ep = record(world, gait, rconf, duration=config.duration, rate=config.rate, sensor=config.sensor,
+                rng=np.random.default_rng(spec.sensor_seed), materials=_materials(spec),
+                start_s=start_candidates(world, spec),
+                label=f"world {world.name!r} seed {world.seed} (episode {spec.index}, attempt {spec.attempt})")
     attrs = {
         "world": world.to_dict(),
         "gait": gait.to_dict(),
         "robot": {**dataclasses.asdict(rconf), "rubber_scale": spec.rubber_scale, "gmax_scale": spec.gmax_scale},
         "episode": {"index": spec.index, "seed": config.seed, "attempt": spec.attempt,
-                    "sensor_seed": spec.sensor_seed, "progress_m": sim.progress() - sim.start_progress},
+                    "sensor_seed": spec.sensor_seed, "start_s": ep.info["start_s"], "progress_m": ep.info["progress_m"]},
     }
-    return arrays, attrs
+    return ep.arrays, attrs
 
 
 def _run_index(config_dict: dict, root: str, index: int) -> tuple[dict, list[dict]]:
@@ -336,7 +314,8 @@ def _generator_doc(config: GenerateConfig) -> dict:
 
 def open_or_resume(root: Path, config: GenerateConfig) -> dict:
     """Create the dataset, or reopen it for resuming if it was made with the same config."""
-    sensor = {**sensor_model(config.sensor).to_dict(), "level": config.sensor}
+    sensor = {**sensor_model(config.sensor).to_dict(), "level": config.sensor,
+              "imu": imu_model(config.sensor).to_dict()}
     info = dataset.init_dataset(root, _generator_doc(config), config.rate, RobotConfig().n_units, sensor,
                                 exist_ok=True)
     old = info.get("generator", {}).get("config")

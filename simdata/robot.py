@@ -71,6 +71,15 @@ class RobotConfig:
     bumper_friction, strut_friction : float
     thread_damping, muscle_damping : float
         Tendon damping, N s/m (rubber and muscle viscosity; keeps the chain from ringing).
+    spin_stiffness, spin_damping, spin_armature : float
+        The torsional hold of each strut about its own axis: N m/rad toward its rest orientation
+        relative to the unit, N m s/rad, and kg m^2 added to that one dof.  Threads and muscles
+        attach on the strut axis in the model, so without it nothing resists a strut's spin (a
+        null mode) and wall friction on the offset bumpers spun struts at 27-120 rad/s; on the
+        robot the threads leave the tip component through off-axis holes and hold it.  0.02 N m/rad
+        turns a bumper ~15 deg under the ~5 mN m its friction exerts; the armature keeps the
+        spin's natural frequency (31 rad/s) well below the 5 ms control period at which the
+        torque is updated (``docs/robot.md``, "Strut spin").
     pressure_tau : float
         First-order time constant from valve to muscle pressure, s.
     supply_pressure : float
@@ -100,6 +109,9 @@ class RobotConfig:
     bumper_friction: float = 1.2
     strut_friction: float = 0.3
     thread_damping: float = 0.8
+    spin_stiffness: float = 0.02
+    spin_damping: float = 0.005
+    spin_armature: float = 2e-5
     muscle_damping: float = 0.2
     pressure_tau: float = 0.4
     supply_pressure: float = SUPPLY.pressure
@@ -226,9 +238,10 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
         for s, (a, b) in enumerate(t6.STRUTS):
             pa, pb = nodes[k, a], nodes[k, b]
             mid = 0.5 * (pa + pb)
-            body = spec.worldbody.add_body(name=_name(k, f"strut{t6.STRUT_NAMES[s]}"), pos=mid)
+            Rb = _strut_rotation(pa, pb)
+            body = spec.worldbody.add_body(name=_name(k, f"strut{t6.STRUT_NAMES[s]}"), pos=mid, quat=_quat(Rb))
             body.add_freejoint()
-            half = 0.5 * (pb - pa)
+            half = Rb.T @ (0.5 * (pb - pa))  # body frame: z along the strut
             body.add_geom(name=_name(k, f"rod{t6.STRUT_NAMES[s]}"), type=mujoco.mjtGeom.mjGEOM_CAPSULE,
                           fromto=np.concatenate([-half, half]), size=[geometry.strut_radius, 0, 0],
                           mass=0.6 * m_strut, contype=2, conaffinity=1, condim=3,
@@ -242,7 +255,7 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
                 if bumper:
                     radial = nodes[k, node] - origin
                     radial = radial - (radial @ axis) * axis
-                    pos = rel + config.bumper_offset * radial / np.linalg.norm(radial)
+                    pos = rel + config.bumper_offset * Rb.T @ radial / np.linalg.norm(radial)
                 body.add_geom(name=_name(k, ("bumper_" if bumper else "tip_") + name), type=mujoco.mjtGeom.mjGEOM_SPHERE,
                               pos=pos, size=[config.bumper_radius if bumper else config.tip_radius, 0, 0],
                               mass=0.2 * m_strut, contype=2, conaffinity=1, condim=3,
@@ -281,6 +294,21 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
                               solref=config.joint_solref, solimp=config.joint_solimp)
 
 
+def _strut_rotation(pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
+    """Body frame of the strut from node ``pa`` to ``pb``: z along the strut (so dof 5 of its free joint is its spin)."""
+    z = (pb - pa) / np.linalg.norm(pb - pa)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
+def _quat(R: np.ndarray) -> np.ndarray:
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R).ravel())
+    return q
+
+
 def _add_imus(spec: mujoco.MjSpec, nodes: np.ndarray, axis: np.ndarray, origin: np.ndarray, n_units: int) -> None:
     """One MEMS IMU per unit: a site at the midpoint of strut :data:`IMU_STRUT` with a gyro and an accelerometer.
 
@@ -299,8 +327,7 @@ def _add_imus(spec: mujoco.MjSpec, nodes: np.ndarray, axis: np.ndarray, origin: 
         z = r - (r @ axis) * axis
         z -= (z @ x) * x
         z /= np.linalg.norm(z)
-        quat = np.zeros(4)
-        mujoco.mju_mat2Quat(quat, np.stack([x, np.cross(z, x), z], axis=1).ravel())
+        quat = _quat(_strut_rotation(nodes[k, a], nodes[k, b]).T @ np.stack([x, np.cross(z, x), z], axis=1))
         body = spec.body(_name(k, f"strut{IMU_STRUT}"))
         site = _name(k, "imu")
         body.add_site(name=site, pos=[0, 0, 0], quat=quat, size=[0.004, 0.003, 0.001],
@@ -325,7 +352,7 @@ def _add_strut_stops(spec: mujoco.MjSpec, nodes: np.ndarray, geometry: UnitGeome
     for k in range(n_units):
         for s, (a, b) in enumerate(t6.STRUTS):
             body = spec.body(_name(k, f"strut{t6.STRUT_NAMES[s]}"))
-            half = 0.5 * (nodes[k, b] - nodes[k, a])
+            half = _strut_rotation(nodes[k, a], nodes[k, b]).T @ (0.5 * (nodes[k, b] - nodes[k, a]))
             body.add_geom(name=_name(k, f"stop{t6.STRUT_NAMES[s]}"), type=mujoco.mjtGeom.mjGEOM_CAPSULE,
                           fromto=np.concatenate([-half, half]), size=[r, 0, 0], density=0.0,
                           contype=4 << (k % 2), conaffinity=4 << (k % 2), condim=1, group=4, rgba=[0, 0, 0, 0])
@@ -425,6 +452,28 @@ class Robot:
         self._mus_t, self._mus_a = self.idx.muscle_tendons.ravel(), self.idx.muscle_actuators.ravel()
         data.ctrl[self._mus_a] = 1.0
         self._set_muscle_gains(self.pressure)
+        # a strut's spin about its own axis is a null mode of the model (threads and muscles attach
+        # on the axis); the real tip component holds them off-axis: a torsional hold on that dof
+        self._bodies = self.idx.strut_bodies.ravel()
+        self._spin_dof = model.jnt_dofadr[model.body_jntadr[self._bodies]] + 5
+        model.dof_damping[self._spin_dof] = config.spin_damping
+        model.dof_armature[self._spin_dof] = config.spin_armature
+        self._spin0 = self._spin_angle()
+
+    def _spin_angle(self) -> np.ndarray:
+        """Each strut's spin: angle of its body x about its axis from the unit's outward radial, (6n,) rad."""
+        d = self.data
+        xm = d.xmat[self._bodies].reshape(-1, 3, 3)
+        axis, bx = xm[:, :, 2], xm[:, :, 0]
+        centre = np.repeat(d.xpos[self.idx.strut_bodies].mean(axis=1), 6, axis=0)
+        r = d.xpos[self._bodies] - centre
+        r -= np.sum(r * axis, axis=1, keepdims=True) * axis
+        return np.arctan2(np.sum(np.cross(r, bx) * axis, axis=1), np.sum(r * bx, axis=1))
+
+    def _hold_spin(self) -> None:
+        """Torsional spring on each strut's spin dof toward its rest angle (held over a control period)."""
+        err = np.angle(np.exp(1j * (self._spin_angle() - self._spin0)))
+        self.data.qfrc_applied[self._spin_dof] = -self.config.spin_stiffness * err
 
     def set_valves(self, valves) -> None:
         """Valve commands, ``(n_units, 2)`` of 0/1 (or fractions of the supply pressure)."""
@@ -489,6 +538,7 @@ class Robot:
             gap = self.pressure - target
             # mean of the exponential over the period, then its end value
             self._set_muscle_gains(target + gap * (tau / dt) * (1.0 - decay))
+            self._hold_spin()
             self.pressure = target + gap * decay
             mujoco.mj_step(m, d, nstep=k)
             self._imu_sum += d.sensordata[self._imu_adr]  # the IMU's internal samples, one per period

@@ -195,11 +195,11 @@ class SensorModel:
 
     @classmethod
     def from_dict(cls, d: dict) -> "SensorModel":
-        """Inverse of :meth:`to_dict`; a ``"level"`` key (as stored in ``info.json``) is ignored."""
+        """Inverse of :meth:`to_dict`; ``"level"`` and ``"imu"`` keys (as stored in ``info.json``) are ignored."""
         if not isinstance(d, dict):
             raise ValueError(f"sensor model must be a dict, got {type(d).__name__}")
         names = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(set(d) - set(names) - {"level"})
+        unknown = sorted(set(d) - set(names) - {"level", "imu"})
         if unknown:
             raise ValueError(f"unknown sensor model field(s) {unknown}; expected {names}")
         missing = [n for n in names if n not in d]
@@ -214,6 +214,131 @@ SENSOR_LEVELS: dict[str, SensorModel] = {
     "harsh": SensorModel(noise=0.6 * MM, hysteresis=0.03, drift_per_minute=1.0 * MM, bits=8),
 }
 """The named sensor levels: ``clean`` (slack and range clip only), ``default``, ``harsh`` (>= 2x)."""
+
+
+DEG = math.pi / 180.0
+G0 = 9.80665
+
+
+@dataclasses.dataclass(frozen=True)
+class ImuModel:
+    """Error model of each unit's MEMS IMU (gyroscope + accelerometer), per axis.
+
+    Modelled on a consumer 6-axis MEMS part of the Bosch BMI270 / TDK ICM-42688-P class, the kind
+    small soft robots carry (figures from the BMI270 datasheet unless said otherwise):
+
+    * **white noise**: density 0.007 deg/s/sqrt(Hz) (gyro) and 160 ug/sqrt(Hz) (accel); the
+      standard deviation of a sample at output rate f is density * sqrt(f / 2) (the digital
+      filter's bandwidth is half the output rate);
+    * **turn-on bias**: constant per episode, per axis, gaussian with sd ``gyro_bias`` 0.2 deg/s
+      (datasheet zero-rate offset +-0.5 deg/s, after soldering) and ``accel_bias`` 10 mg
+      (offset +-20 mg);
+    * **bias instability** as a random walk of the bias, sd ``*_bias_walk`` after one second
+      (0.002 deg/s and 0.05 mg: some 10 deg/h and a few mg over a 10 min episode, the usual
+      consumer-grade figures; the datasheet gives no Allan curve, so these are assumed);
+    * **quantisation and range**: 16-bit output over +-250 deg/s (LSB 0.0076 deg/s) and +-4 g
+      (LSB 0.12 mg), clipped to the range.
+
+    The true signals come from MuJoCo's ``gyro`` and ``accelerometer`` sensors at the unit's IMU
+    site (``simdata.robot._add_imus``), averaged over each output period.  SI units inside:
+    rad/s and m/s^2.
+    """
+
+    gyro_noise_density: float = 0.007 * DEG
+    gyro_bias: float = 0.2 * DEG
+    gyro_bias_walk: float = 0.002 * DEG
+    gyro_range: float = 250.0 * DEG
+    accel_noise_density: float = 160e-6 * G0
+    accel_bias: float = 10e-3 * G0
+    accel_bias_walk: float = 0.05e-3 * G0
+    accel_range: float = 4.0 * G0
+    bits: int = 16
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
+                raise ValueError(f"ImuModel.{f.name} must be a finite number, got {v!r}")
+            if v < 0:
+                raise ValueError(f"ImuModel.{f.name} must be >= 0, got {v!r}")
+        if self.gyro_range <= 0 or self.accel_range <= 0:
+            raise ValueError("ImuModel ranges must be positive")
+        if int(self.bits) != self.bits or not 0 <= self.bits <= MAX_BITS:
+            raise ValueError(f"ImuModel.bits must be an integer in 0..{MAX_BITS}, got {self.bits!r}")
+
+    def _channel(self, x, rate, rng, density, bias, walk, full_range):
+        y = np.asarray(x, dtype=np.float64)
+        T = y.shape[0]
+        if bias > 0:
+            y = y + rng.normal(0.0, bias, size=y.shape[1:])
+        if walk > 0 and T > 1:
+            steps = rng.normal(0.0, walk / math.sqrt(rate), size=(T - 1,) + y.shape[1:])
+            y = y + np.concatenate([np.zeros((1,) + y.shape[1:]), np.cumsum(steps, axis=0)])
+        if density > 0:
+            y = y + rng.normal(0.0, density * math.sqrt(rate / 2.0), size=y.shape)
+        y = np.clip(y, -full_range, full_range)
+        if self.bits > 0:
+            lsb = 2.0 * full_range / 2**self.bits
+            y = np.clip(np.rint(y / lsb) * lsb, -full_range, full_range)
+        return y
+
+    def apply(self, gyro: np.ndarray, accel: np.ndarray, rate: float,
+              rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray]:
+        """IMU readings from the true signals.
+
+        Parameters
+        ----------
+        gyro, accel : (T, n_units, 3) float
+            True angular velocity (rad/s) and specific force (m/s^2) in the sensor frame.
+        rate : float
+            Output rate, Hz.
+        rng : numpy.random.Generator
+            Source of biases and noise (gyro first, then accel); ``None`` only for a noise-free model.
+
+        Returns
+        -------
+        gyro, accel : (T, n_units, 3) float64
+        """
+        for name, a in (("gyro", gyro), ("accel", accel)):
+            a = np.asarray(a)
+            if a.ndim < 1 or a.shape[0] == 0 or not np.all(np.isfinite(a)):
+                raise ValueError(f"{name} must be a finite array with a non-empty time axis, got shape {a.shape}")
+        if not (math.isfinite(float(rate)) and rate > 0):
+            raise ValueError(f"rate must be a positive number of Hz, got {rate!r}")
+        noisy = any(getattr(self, f) > 0 for f in ("gyro_noise_density", "gyro_bias", "gyro_bias_walk",
+                                                    "accel_noise_density", "accel_bias", "accel_bias_walk"))
+        if noisy and not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        g = self._channel(gyro, rate, rng, self.gyro_noise_density, self.gyro_bias, self.gyro_bias_walk,
+                          self.gyro_range)
+        a = self._channel(accel, rate, rng, self.accel_noise_density, self.accel_bias, self.accel_bias_walk,
+                          self.accel_range)
+        return g, a
+
+    def noise_sd(self, rate: float) -> tuple[float, float]:
+        """White-noise sd of one sample at ``rate`` Hz: (gyro rad/s, accel m/s^2)."""
+        return self.gyro_noise_density * math.sqrt(rate / 2.0), self.accel_noise_density * math.sqrt(rate / 2.0)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+IMU_LEVELS: dict[str, ImuModel] = {
+    "clean": ImuModel(gyro_noise_density=0.0, gyro_bias=0.0, gyro_bias_walk=0.0, accel_noise_density=0.0,
+                      accel_bias=0.0, accel_bias_walk=0.0, bits=0),
+    "default": ImuModel(),
+    "harsh": ImuModel(gyro_noise_density=0.014 * DEG, gyro_bias=0.5 * DEG, gyro_bias_walk=0.005 * DEG,
+                      accel_noise_density=320e-6 * G0, accel_bias=20e-3 * G0, accel_bias_walk=0.1e-3 * G0, bits=12),
+}
+"""IMU models under the thread sensor's level names: ``clean``, ``default``, ``harsh`` (>= 2x)."""
+
+
+def imu_model(name: str) -> ImuModel:
+    """Return the :class:`ImuModel` of a named sensor level (``clean``, ``default`` or ``harsh``)."""
+    try:
+        return IMU_LEVELS[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown sensor level {name!r}; expected one of {sorted(IMU_LEVELS)}") from None
 
 
 def sensor_model(name: str) -> SensorModel:

@@ -36,7 +36,7 @@ SETTLE_TIME = 1.5
 #: Speeds above this mean the integration has blown up, m/s (the robot crawls at mm/s).
 MAX_SPEED = 20.0
 #: Least gap between any robot geom and a wall when the settled (narrow) robot is placed, m.
-PLACEMENT_CLEARANCE = 0.003
+PLACEMENT_CLEARANCE = 0.002
 #: Deepest tolerated robot-wall penetration in any frame, m.  Normal crawling peaks at 0.5-1.3 mm
 #: (soft contacts, solref 5 ms); a pinched strut sits 2-10 mm deep (``docs/robot.md``).
 MAX_PENETRATION = 0.003

@@ -50,6 +50,14 @@ def episode(seed=0, T=T):
         "world/radius": np.full(11, 0.1),
         "world/mesh_vertices": rng.normal(size=(V, 3)),
         "world/mesh_faces": rng.integers(0, V, size=(40, 3)),
+        "imu/gyro": rng.normal(0, 0.1, size=(T, U, 3)),
+        "imu/accel": rng.normal(0, 9.8, size=(T, U, 3)),
+        "imu/gyro_true": rng.normal(0, 0.1, size=(T, U, 3)),
+        "imu/accel_true": rng.normal(0, 9.8, size=(T, U, 3)),
+        "contact_truth/unit_force": rng.uniform(0, 3, size=(T, U)),
+        "contact_truth/bilateral": rng.integers(0, 2, size=(T, U)).astype(np.uint8),
+        "contact_truth/pad_slip": rng.uniform(0, 1e-3, size=(T, U)),
+        "contact_truth/penetration": rng.uniform(0, 1e-3, size=(T, U)),
     }
     attrs = {"world": {"name": "cave", "seed": 100 + seed, "radius": 0.1}, "gait": {"period": 2.0},
              "robot": {"n_units": U}, "episode": {"seed": seed}}
@@ -172,8 +180,8 @@ def test_info_errors(tmp_path):
     with pytest.raises(DatasetError, match="already exists"):
         init_dataset(tmp_path, {}, RATE, U, info["sensor"])
     assert init_dataset(tmp_path, {}, RATE, U, info["sensor"], exist_ok=True) == info  # resume
-    write_info(tmp_path, {**info, "format_version": 2})
-    with pytest.raises(DatasetError, match="unsupported format_version 2"):
+    write_info(tmp_path, {**info, "format_version": 1})
+    with pytest.raises(DatasetError, match="unsupported format_version 1"):
         Dataset(tmp_path)
 
 

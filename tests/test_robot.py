@@ -114,3 +114,48 @@ def test_bad_config_is_rejected():
         R.RobotConfig(bumper_nodes=("Z9^9",))
     with pytest.raises(ValueError, match="unknown model variant"):
         R.RobotConfig(variant="sticky")
+
+
+def test_imu_reads_gravity_and_a_known_rotation():
+    """MuJoCo's gyro/accelerometer at each unit's IMU site, through the default IMU model."""
+    import mujoco
+
+    from simdata.robot import make_robot
+    from simdata.sensors import imu_model
+
+    imu = imu_model("default")
+    sd_g, sd_a = imu.noise_sd(50.0)
+    # at rest with gravity off, then spun rigidly about world z at 1 rad/s
+    robot = make_robot(R.RobotConfig(n_units=2, gravity=False))
+    m, d = robot.model, robot.data
+    robot.step(40)
+    robot.imu()
+    robot.step(8)
+    g, a = robot.imu()
+    assert np.abs(g).max() < 1e-3 and np.abs(a).max() < 0.05
+    w = np.array([0.0, 0.0, 1.0])
+    c = d.xipos[robot.idx.strut_bodies.ravel()].mean(axis=0)
+    for b in robot.idx.strut_bodies.ravel():
+        dof = m.jnt_dofadr[m.body_jntadr[b]]
+        d.qvel[dof:dof + 3] = np.cross(w, d.xpos[b] - c)
+        d.qvel[dof + 3:dof + 6] = d.xmat[b].reshape(3, 3).T @ w  # free-joint angular velocity is local
+    mujoco.mj_forward(m, d)
+    robot.imu()
+    robot.step(2)
+    g, _ = robot.imu()
+    Rs = d.site_xmat[robot.idx.imu_sites].reshape(-1, 3, 3)
+    np.testing.assert_allclose(g, np.einsum("kji,j->ki", Rs, w), atol=0.02)
+    noisy, _ = imu.apply(g[None], np.zeros((1, 2, 3)), 50.0, np.random.default_rng(0))
+    np.testing.assert_allclose(noisy[0], g, atol=3 * imu.gyro_bias + 5 * sd_g)
+    # held still between walls under gravity: the accelerometer reads 1 g upward (specific force)
+    from simdata import worlds
+    from simdata.sim import Simulation
+
+    sim = Simulation(worlds.make_world("walls", seed=0, spacing=0.2), lambda t: np.tile([1.0, 0.0], (5, 1)), settle=1.0)
+    sim.advance(0.5)
+    sim.robot.imu()
+    sim.advance(0.5)
+    _, a = sim.robot.imu()
+    Rs = sim.data.site_xmat[sim.robot.idx.imu_sites].reshape(-1, 3, 3)
+    up = np.einsum("kij,kj->ki", Rs, a)
+    np.testing.assert_allclose(up, np.broadcast_to([0, 0, 9.81], up.shape), atol=0.2)

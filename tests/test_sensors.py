@@ -128,3 +128,34 @@ def test_dict_round_trip():
         SensorModel.from_dict({**SensorModel().to_dict(), "gain": 1})
     with pytest.raises(ValueError, match="lacks"):
         SensorModel.from_dict({"noise": 0.0})
+
+
+# --- the IMU -------------------------------------------------------------------------------------
+
+def test_imu_model_noise_bias_and_quantisation():
+    from simdata.sensors import IMU_LEVELS, imu_model
+
+    imu = imu_model("default")
+    T, rate = 4000, 50.0
+    gyro = np.zeros((T, 5, 3))
+    accel = np.broadcast_to([0.0, 0.0, 9.81], (T, 5, 3))
+    g, a = imu.apply(gyro, accel, rate, np.random.default_rng(0))
+    sd_g, sd_a = imu.noise_sd(rate)
+    # white noise at the datasheet density (first differences remove bias and its slow walk)
+    assert np.std(np.diff(g, axis=0)) / np.sqrt(2) == pytest.approx(sd_g, rel=0.15)
+    assert np.std(np.diff(a, axis=0)) / np.sqrt(2) == pytest.approx(sd_a, rel=0.15)
+    # a per-episode bias of the documented size
+    assert 0.2 * imu.gyro_bias < np.std(g.mean(axis=0)) < 3 * imu.gyro_bias
+    # quantised to the 16-bit LSB and clipped to range
+    lsb = 2 * imu.gyro_range / 2**16
+    np.testing.assert_allclose(g / lsb, np.rint(g / lsb), atol=1e-6)
+    big, _ = imu.apply(np.full((3, 1, 3), 100.0), np.zeros((3, 1, 3)), rate, np.random.default_rng(1))
+    assert big.max() <= imu.gyro_range
+    # clean is exact, harsh is at least twice as noisy, same rng same readings
+    g0, a0 = imu_model("clean").apply(gyro, accel, rate, None)
+    np.testing.assert_array_equal(g0, gyro)
+    assert IMU_LEVELS["harsh"].gyro_noise_density >= 2 * IMU_LEVELS["default"].gyro_noise_density
+    g2, _ = imu.apply(gyro, accel, rate, np.random.default_rng(0))
+    np.testing.assert_array_equal(g, g2)
+    with pytest.raises(ValueError, match="finite"):
+        imu.apply(np.full((2, 1, 3), np.nan), np.zeros((2, 1, 3)), rate, np.random.default_rng(0))

@@ -59,3 +59,130 @@ def test_bad_schedule_shape_is_rejected():
     sim = Simulation(worlds.make_world("walls", seed=0), lambda t: np.zeros((4, 2)), RobotConfig(), settle=0.1)
     with pytest.raises(ValueError, match="valves must have shape"):
         sim.advance(0.1)
+
+
+# --- issue 10: creep-free grip, safe placement, sanity guard, contact truth -----------------------
+
+GRIP = staticmethod(lambda t: np.tile([1.0, 0.0], (5, 1)))
+
+
+def test_gripping_robot_does_not_creep_under_sub_coulomb_load():
+    """All units grip 200 mm walls; 0.5 N axial (wall + floor mu*N is 5-6 N): it must hold."""
+    sim = Simulation(worlds.make_world("walls", seed=0, spacing=0.20), GRIP, settle=1.0)
+    sim.advance(0.5)
+    assert sim.gripping_units().sum() >= 4
+    bodies = sim.robot.idx.strut_bodies.ravel()
+    sim.data.xfrc_applied[bodies, 0] = 0.5 / len(bodies)
+    sim.advance(1.0)  # load transient
+    x0 = sim.centroid()[0]
+    sim.advance(2.0)
+    creep = abs(sim.centroid()[0] - x0) / 2.0
+    assert creep < 0.05e-3, f"creep {1000 * creep:.3f} mm/s"
+
+
+def test_struts_do_not_spin_about_their_axes():
+    """The strut spin is a null mode of the model; the torsional hold keeps it physical."""
+    import mujoco
+
+    sim = Simulation(worlds.make_world("cave", seed=0), WAVE, settle=0.5)
+    m, d = sim.model, sim.data
+    worst = 0.0
+    for _ in range(20):
+        sim.advance(0.05)
+        for b in sim.robot.idx.strut_bodies.ravel():
+            v = np.zeros(6)
+            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, int(b), v, 0)
+            worst = max(worst, abs(v[:3] @ d.xmat[b].reshape(3, 3)[:, 2]))
+    assert worst < 5.0  # rad/s; without the hold the struts spun at 27-120 rad/s
+
+
+@pytest.mark.parametrize("name", sorted(worlds.WORLDS))
+def test_placement_is_clear_of_the_walls_over_seeds_and_starts(name, monkeypatch):
+    """Every start the generator can draw: the settled robot is placed clear, or the start is refused."""
+    from simdata import sim as sim_mod
+
+    seen = []
+    real = sim_mod.Simulation._choose_start
+
+    def spy(self, candidates):
+        squeeze = real(self, candidates)
+        seen.append((self.clearance(), squeeze, self.world.kind))
+        return squeeze
+
+    monkeypatch.setattr(sim_mod.Simulation, "_choose_start", spy)
+    rng = np.random.default_rng(3)
+    for seed in (1, 2):
+        world = worlds.make_world(name, seed=seed)
+        hi = max(worlds.DEFAULT_START_S, world.length - 0.9)
+        starts = list(rng.uniform(worlds.DEFAULT_START_S, hi, size=8))
+        try:
+            sim = Simulation(world, lambda t: np.zeros((5, 2)), settle=1.0, start_s=starts)
+        except sim_mod.PlacementError:
+            continue
+        assert sim.start_s in [round(s, 12) for s in starts] or any(abs(sim.start_s - s) < 1e-9 for s in starts)
+        pen, force = sim.sanity_figures()
+        assert pen < 1.5e-3 and force.max() < sim_mod.MAX_UNIT_FORCE
+    assert seen, "no start fitted in any seed"
+    for gap, squeeze, kind in seen:
+        if squeeze:  # only box walls narrower than the settled robot, never tiles
+            assert kind == "open" and gap > -sim_mod.MAX_SQUEEZE
+        else:
+            assert gap >= sim_mod.PLACEMENT_CLEARANCE
+
+
+def test_start_inside_a_bend_is_redrawn_not_jammed(caplog):
+    """A start in the cave's tight bend (where the old runner jammed at 260-742 N) is rejected, the next is used."""
+    import logging
+
+    world = worlds.make_world("cave", seed=0)
+    with caplog.at_level(logging.INFO, logger="simdata.sim"):
+        sim = Simulation(world, lambda t: np.zeros((5, 2)), settle=1.0, start_s=[1.2, 1.95, 0.05])
+    assert "rejected" in caplog.text
+    assert sim.start_s == pytest.approx(0.05)
+    assert sim.sanity_figures()[1].max() < 20.0
+
+
+def test_sanity_guard_rejects_a_deliberately_jammed_start(monkeypatch):
+    from simdata import sim as sim_mod
+
+    monkeypatch.setattr(sim_mod, "PLACEMENT_CLEARANCE", -1.0)  # switch the placement check off
+    with pytest.raises(SimulationDiverged, match=r"world 'cave' seed 0 at t = .*physically implausible contact"):
+        Simulation(worlds.make_world("cave", seed=0), lambda t: np.zeros((5, 2)), settle=0.3, start_s=1.2)
+
+
+def test_contact_truth_agrees_with_mujoco_on_a_frame():
+    import mujoco
+
+    sim = Simulation(worlds.make_world("walls", seed=0, spacing=0.19), WAVE, settle=0.5)
+    sim.advance(0.7)
+    ct = sim.contact_truth()
+    m, d = sim.model, sim.data
+    force = np.zeros(5)
+    slip_num = np.zeros(5)
+    sides = {k: [] for k in range(5)}
+    for i in range(d.ncon):
+        c = d.contact[i]
+        u = sim.unit_of_geom[c.geom]
+        if (u >= 0).sum() != 1 or sim.is_floor[c.geom].any():
+            continue
+        r = int(np.flatnonzero(u >= 0)[0])
+        f6 = np.zeros(6)
+        mujoco.mj_contactForce(m, d, i, f6)
+        k = int(u[r])
+        force[k] += f6[0]
+        n = c.frame[:3] * (-1.0 if r == 0 else 1.0)
+        if f6[0] > 0.05:
+            sides[k].append(n)
+        g = int(c.geom[r])  # independent route: geom-centred velocity, shifted to the contact point
+        v = np.zeros(6)
+        mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_GEOM, g, v, 0)
+        lin = v[3:] + np.cross(v[:3], c.pos - d.geom_xpos[g])
+        slip_num[k] += f6[0] * np.linalg.norm(lin - (lin @ n) * n)
+    assert force.sum() > 0.5
+    np.testing.assert_allclose(ct["unit_force"], force, rtol=1e-6, atol=1e-9)
+    expect_slip = np.divide(slip_num, force, out=np.zeros(5), where=force > 0)
+    np.testing.assert_allclose(ct["pad_slip"], expect_slip, rtol=1e-6, atol=1e-9)
+    for k in range(5):
+        nk = np.array(sides[k])
+        assert ct["bilateral"][k] == (len(nk) >= 2 and np.min(nk @ nk.T) < -0.5)
+    assert np.all(ct["penetration"] >= 0) and ct["penetration"].max() < 3e-3
