@@ -268,27 +268,21 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
 def _add_strut_stops(spec: mujoco.MjSpec, nodes: np.ndarray, geometry: UnitGeometry) -> None:
     """Strut-strut contact: the static model's 15 mm stop (a tip component touching a strut).
 
-    Each strut gets a massless, invisible capsule of radius ``contact_distance / 2`` that collides
-    only with the struts of its own unit: collision bit 4 for even units and 8 for odd ones (walls
-    and the visible geoms use bits 1 and 2), so neighbours, which meet at joint nodes, never
-    test each other (mujoco.md: shared nodes report false overlaps).  Units two apart share a bit
-    but never come close; any pair that overlaps at rest is excluded all the same.
+    One explicit, frictionless contact pair per two rods of the same unit, with a margin that
+    makes the two 3 mm rods act as capsules of radius ``contact_distance / 2``: contact (and its
+    solref/solimp, MuJoCo's defaults) starts where the axes come within ``contact_distance``,
+    exactly as two invisible stop capsules of that radius would.  Neighbouring units, which meet
+    at joint nodes, never test each other (mujoco.md: shared nodes report false overlaps); nor do
+    units two or more apart (they never come close).  Explicit pairs skip the broadphase and
+    midphase, so the struts' own bounding volumes stay those of the visible geoms.
     """
-    n_units = nodes.shape[0]
-    r = 0.5 * geometry.contact_distance
-    for k in range(n_units):
-        for s, (a, b) in enumerate(t6.STRUTS):
-            body = spec.body(_name(k, f"strut{t6.STRUT_NAMES[s]}"))
-            half = 0.5 * (nodes[k, b] - nodes[k, a])
-            body.add_geom(name=_name(k, f"stop{t6.STRUT_NAMES[s]}"), type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-                          fromto=np.concatenate([-half, half]), size=[r, 0, 0], density=0.0,
-                          contype=4 << (k % 2), conaffinity=4 << (k % 2), condim=1, group=4, rgba=[0, 0, 0, 0])
-    seg = [(k, s, nodes[k, a], nodes[k, b]) for k in range(n_units) for s, (a, b) in enumerate(t6.STRUTS)]
-    for i, (k1, s1, a1, b1) in enumerate(seg):
-        for k2, s2, a2, b2 in seg[i + 1:]:
-            if k1 != k2 and (k1 - k2) % 2 == 0 and t6.segment_distance(a1, b1, a2, b2) < 2 * r + 1e-3:
-                spec.add_exclude(bodyname1=_name(k1, f"strut{t6.STRUT_NAMES[s1]}"),
-                                 bodyname2=_name(k2, f"strut{t6.STRUT_NAMES[s2]}"))
+    margin = geometry.contact_distance - 2 * geometry.strut_radius
+    for k in range(nodes.shape[0]):
+        rods = [_name(k, f"rod{name}") for name in t6.STRUT_NAMES]
+        for i, a in enumerate(rods):
+            for b in rods[i + 1:]:
+                spec.add_pair(name=f"{a}_{b[len(_name(k, '')):]}_stop", geomname1=a, geomname2=b, condim=1,
+                              margin=margin)
 
 
 def configure_options(spec: mujoco.MjSpec, config: RobotConfig) -> None:
