@@ -401,21 +401,30 @@ class Robot:
         muscle shortens (the static model's factor), T / c while it is pulled out, and anything
         in between while it sticks.  ``"factor"`` applies c T always.
         """
+        a0, a1 = self._eq10_terms(pressure)
+        self.model.actuator_gainprm[self._mus_a, :2] = np.stack([-self.pull_scale * a0, -self.pull_scale * a1], -1)
+        if self.config.muscle_friction == "coulomb":
+            c = self.capstan
+            tension = np.maximum(a0 + a1 * self.data.ten_length[self._mus_t], 0.0)
+            self.model.tendon_frictionloss[self._mus_t] = 0.5 * (1.0 / c - c) * tension
+
+    def _gain_rows(self, pressure: np.ndarray) -> np.ndarray:
+        """Affine gains (gainprm[0], gainprm[1]) of every muscle actuator, ``(..., 6 n, 2)``, at
+        ``pressure`` ``(..., n, 2)`` Pa."""
+        a0, a1 = self._eq10_terms(pressure)
+        return np.stack([-self.pull_scale * a0, -self.pull_scale * a1], axis=-1)
+
+    def _eq10_terms(self, pressure: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. 10 as a0 + a1 l per muscle, ``(..., 6 n)`` each, at ``pressure`` ``(..., n, 2)`` Pa
+        (one value per valve set, repeated for its 6 muscles)."""
         gmax, rmax = self.muscle.params(pressure)
         on = (gmax > 0) & (rmax > 0)
         r = np.where(on, rmax, 1.0)
-        c = self.capstan
-        coulomb = self.config.muscle_friction == "coulomb"
-        scale = self.pull_scale
         g = np.where(on, gmax, 0.0)
-        prm = self.model.actuator_gainprm
-        a0 = np.repeat((g * (1.0 - 1.0 / r)).ravel(), 6)
-        a1 = np.repeat((g / (r * self.muscle_rest_length)).ravel(), 6)
-        prm[self._mus_a, 0] = -scale * a0
-        prm[self._mus_a, 1] = -scale * a1
-        if coulomb:
-            tension = np.maximum(a0 + a1 * self.data.ten_length[self._mus_t], 0.0)
-            self.model.tendon_frictionloss[self._mus_t] = 0.5 * (1.0 / c - c) * tension
+        lead = np.shape(pressure)[:-2]
+        a0 = np.repeat((g * (1.0 - 1.0 / r)).reshape(*lead, -1), 6, axis=-1)
+        a1 = np.repeat((g / (r * self.muscle_rest_length)).reshape(*lead, -1), 6, axis=-1)
+        return a0, a1
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` time steps: pressure lag and muscle gains per control period, then ``mj_step``."""
@@ -431,6 +440,40 @@ class Robot:
             self.pressure = target + gap * decay
             mujoco.mj_step(m, d, nstep=k)
             n -= k
+
+    def run(self, valves) -> None:
+        """Run control periods back to back, ``valves`` ``(k, n_units, 2)``: one command per period.
+
+        The same arithmetic, in the same order, as ``set_valves(valves[i]); step(substeps)`` for
+        each i, but the pressures and muscle gains of all k periods are computed in one go, so
+        Python only sets each period's gain rows between the ``mj_step`` calls.
+        """
+        v = np.clip(np.asarray(valves, dtype=float), 0.0, 1.0)
+        if v.ndim != 3 or v.shape[1:] != self.valves.shape:
+            raise ValueError(f"valves must have shape (k, {', '.join(map(str, self.valves.shape))}), got {v.shape}")
+        if self.config.muscle_friction == "coulomb":  # its friction loss reads the current lengths
+            for vi in v:
+                self.set_valves(vi)
+                self.step(self._substeps)
+            return
+        m, d, tau, k = self.model, self.data, self.config.pressure_tau, self._substeps
+        dt = k * m.opt.timestep
+        decay = np.exp(-dt / tau)
+        target = v * self.config.supply_pressure
+        mean = np.empty_like(target)
+        p = self.pressure
+        for i in range(len(v)):
+            gap = p - target[i]
+            mean[i] = target[i] + gap * (tau / dt) * (1.0 - decay)
+            p = target[i] + gap * decay
+        rows = self._gain_rows(mean)
+        prm, act = m.actuator_gainprm, self._mus_a
+        for i in range(len(v)):
+            prm[act, :2] = rows[i]
+            mujoco.mj_step(m, d, nstep=k)
+        self.pressure = p
+        if len(v):
+            self.valves = v[-1]
 
     def node_positions(self) -> np.ndarray:
         """World positions of all nodes, ``(n_units, 12, 3) float``, m."""

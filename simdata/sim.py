@@ -158,10 +158,13 @@ class Simulation:
 
     def advance(self, duration: float) -> None:
         """Run the schedule for ``duration`` s (rounded to whole control periods), then check."""
-        dt = self._substeps * self.model.opt.timestep
-        for _ in range(max(1, int(round(duration / dt)))):
-            self.robot.set_valves(self.schedule(self.time))
-            self.robot.step(self._substeps)
+        h = self.model.opt.timestep
+        t, times = self.data.time, []
+        for _ in range(max(1, int(round(duration / (self._substeps * h))))):
+            times.append(t - self.t0)  # the episode time each period starts at, as mj_step will count it
+            for _ in range(self._substeps):
+                t += h
+        self.robot.run([self.schedule(x) for x in times])  # gains for all periods at once
         self.check()
 
     def check(self) -> None:
