@@ -31,10 +31,14 @@ class VideoWriter:
         Playback frame rate.
     distance, azimuth, elevation : float
         Tracking camera: metres from the robot's centroid, degrees.
+    samples : int
+        Multisample anti-aliasing of the offscreen buffer (the model's ``vis.quality.offsamples``
+        is left as it is).  Default none: without a GPU (EGL/OSMesa software GL) MuJoCo's 4x
+        costs about 3x per frame (~250 vs ~90 ms for a cave frame on 2 cores).
     """
 
     def __init__(self, model: mujoco.MjModel, path, width: int = 480, height: int = 360, fps: float = 20.0,
-                 distance: float = 1.0, azimuth: float = -120.0, elevation: float = -35.0):
+                 distance: float = 1.0, azimuth: float = -120.0, elevation: float = -35.0, samples: int = 0):
         import imageio.v2 as imageio
 
         self.path = Path(path)
@@ -42,7 +46,11 @@ class VideoWriter:
         self._tmp = self.path.with_name(self.path.stem + ".partial.mp4")
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)
-        self.renderer = mujoco.Renderer(model, height, width)
+        offsamples, model.vis.quality.offsamples = model.vis.quality.offsamples, samples
+        try:
+            self.renderer = mujoco.Renderer(model, height, width)  # the context reads offsamples here
+        finally:
+            model.vis.quality.offsamples = offsamples
         self.camera = mujoco.MjvCamera()
         self.camera.distance, self.camera.azimuth, self.camera.elevation = distance, azimuth, elevation
         self.option = mujoco.MjvOption()
