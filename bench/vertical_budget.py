@@ -64,16 +64,19 @@ def hold(diameter: float, overrides: dict) -> None:
 def gait(diameter: float, period: float, delay: float, duration: float, variants: dict) -> None:
     for name, overrides in variants.items():
         cfg = _config(overrides)
-        sim = Simulation(_pipe(diameter), TravellingWave(cfg.n_units, period, delay, reverse=True), cfg, start_s=0.0)
-        p, n = [0.0], []
+        sim = Simulation(_pipe(diameter), TravellingWave(cfg.n_units, period, delay, reverse=True), cfg, start_s=0.0,
+                         sanity=False)  # report the forces rather than stop at the guard's bound
+        p, n, peak = [0.0], [], 0.0
         while sim.time < duration - 1e-9:
             sim.advance(0.1)
             p.append(1000 * (sim.progress() - sim.start_progress))
-            n.append(_wall_force(sim).sum())
+            f = _wall_force(sim)
+            n.append(f.sum())
+            peak = max(peak, float(f.max()))
         p = np.array(p)
         back = float(np.max(np.maximum.accumulate(p) - p))
         print(f"{name:24s} progress {p[-1]:7.1f} mm (max {p.max():6.1f}, worst back-slide {back:6.1f}); "
-              f"summed wall N mean {np.mean(n):5.2f} min {np.min(n):5.2f} N", flush=True)
+              f"summed wall N mean {np.mean(n):5.2f} min {np.min(n):5.2f} N; most on one unit {peak:5.1f} N", flush=True)
 
 
 def main() -> None:

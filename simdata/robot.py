@@ -341,27 +341,21 @@ def _add_imus(spec: mujoco.MjSpec, nodes: np.ndarray, axis: np.ndarray, origin: 
 def _add_strut_stops(spec: mujoco.MjSpec, nodes: np.ndarray, geometry: UnitGeometry) -> None:
     """Strut-strut contact: the static model's 15 mm stop (a tip component touching a strut).
 
-    Each strut gets a massless, invisible capsule of radius ``contact_distance / 2`` that collides
-    only with the struts of its own unit: collision bit 4 for even units and 8 for odd ones (walls
-    and the visible geoms use bits 1 and 2), so neighbours, which meet at joint nodes, never
-    test each other (mujoco.md: shared nodes report false overlaps).  Units two apart share a bit
-    but never come close; any pair that overlaps at rest is excluded all the same.
+    One explicit, frictionless contact pair per two rods of the same unit, with a margin that
+    makes the two 3 mm rods act as capsules of radius ``contact_distance / 2``: contact (and its
+    solref/solimp, MuJoCo's defaults) starts where the axes come within ``contact_distance``,
+    exactly as two invisible stop capsules of that radius would.  Neighbouring units, which meet
+    at joint nodes, never test each other (mujoco.md: shared nodes report false overlaps); nor do
+    units two or more apart (they never come close).  Explicit pairs skip the broadphase and
+    midphase, so the struts' own bounding volumes stay those of the visible geoms.
     """
-    n_units = nodes.shape[0]
-    r = 0.5 * geometry.contact_distance
-    for k in range(n_units):
-        for s, (a, b) in enumerate(t6.STRUTS):
-            body = spec.body(_name(k, f"strut{t6.STRUT_NAMES[s]}"))
-            half = _strut_rotation(nodes[k, a], nodes[k, b]).T @ (0.5 * (nodes[k, b] - nodes[k, a]))
-            body.add_geom(name=_name(k, f"stop{t6.STRUT_NAMES[s]}"), type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-                          fromto=np.concatenate([-half, half]), size=[r, 0, 0], density=0.0,
-                          contype=4 << (k % 2), conaffinity=4 << (k % 2), condim=1, group=4, rgba=[0, 0, 0, 0])
-    seg = [(k, s, nodes[k, a], nodes[k, b]) for k in range(n_units) for s, (a, b) in enumerate(t6.STRUTS)]
-    for i, (k1, s1, a1, b1) in enumerate(seg):
-        for k2, s2, a2, b2 in seg[i + 1:]:
-            if k1 != k2 and (k1 - k2) % 2 == 0 and t6.segment_distance(a1, b1, a2, b2) < 2 * r + 1e-3:
-                spec.add_exclude(bodyname1=_name(k1, f"strut{t6.STRUT_NAMES[s1]}"),
-                                 bodyname2=_name(k2, f"strut{t6.STRUT_NAMES[s2]}"))
+    margin = geometry.contact_distance - 2 * geometry.strut_radius
+    for k in range(nodes.shape[0]):
+        rods = [_name(k, f"rod{name}") for name in t6.STRUT_NAMES]
+        for i, a in enumerate(rods):
+            for b in rods[i + 1:]:
+                spec.add_pair(name=f"{a}_{b[len(_name(k, '')):]}_stop", geomname1=a, geomname2=b, condim=1,
+                              margin=margin)
 
 
 def configure_options(spec: mujoco.MjSpec, config: RobotConfig) -> None:
@@ -511,21 +505,30 @@ class Robot:
         muscle shortens (the static model's factor), T / c while it is pulled out, and anything
         in between while it sticks.  ``"factor"`` applies c T always.
         """
+        a0, a1 = self._eq10_terms(pressure)
+        self.model.actuator_gainprm[self._mus_a, :2] = np.stack([-self.pull_scale * a0, -self.pull_scale * a1], -1)
+        if self.config.muscle_friction == "coulomb":
+            c = self.capstan
+            tension = np.maximum(a0 + a1 * self.data.ten_length[self._mus_t], 0.0)
+            self.model.tendon_frictionloss[self._mus_t] = 0.5 * (1.0 / c - c) * tension
+
+    def _gain_rows(self, pressure: np.ndarray) -> np.ndarray:
+        """Affine gains (gainprm[0], gainprm[1]) of every muscle actuator, ``(..., 6 n, 2)``, at
+        ``pressure`` ``(..., n, 2)`` Pa."""
+        a0, a1 = self._eq10_terms(pressure)
+        return np.stack([-self.pull_scale * a0, -self.pull_scale * a1], axis=-1)
+
+    def _eq10_terms(self, pressure: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. 10 as a0 + a1 l per muscle, ``(..., 6 n)`` each, at ``pressure`` ``(..., n, 2)`` Pa
+        (one value per valve set, repeated for its 6 muscles)."""
         gmax, rmax = self.muscle.params(pressure)
         on = (gmax > 0) & (rmax > 0)
         r = np.where(on, rmax, 1.0)
-        c = self.capstan
-        coulomb = self.config.muscle_friction == "coulomb"
-        scale = self.pull_scale
         g = np.where(on, gmax, 0.0)
-        prm = self.model.actuator_gainprm
-        a0 = np.repeat((g * (1.0 - 1.0 / r)).ravel(), 6)
-        a1 = np.repeat((g / (r * self.muscle_rest_length)).ravel(), 6)
-        prm[self._mus_a, 0] = -scale * a0
-        prm[self._mus_a, 1] = -scale * a1
-        if coulomb:
-            tension = np.maximum(a0 + a1 * self.data.ten_length[self._mus_t], 0.0)
-            self.model.tendon_frictionloss[self._mus_t] = 0.5 * (1.0 / c - c) * tension
+        lead = np.shape(pressure)[:-2]
+        a0 = np.repeat((g * (1.0 - 1.0 / r)).reshape(*lead, -1), 6, axis=-1)
+        a1 = np.repeat((g / (r * self.muscle_rest_length)).reshape(*lead, -1), 6, axis=-1)
+        return a0, a1
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` time steps: pressure lag and muscle gains per control period, then ``mj_step``."""
@@ -563,6 +566,43 @@ class Robot:
         self._imu_n = 0
         v = v.reshape(self.config.n_units, 6)
         return v[:, :3].copy(), v[:, 3:].copy()
+
+    def run(self, valves) -> None:
+        """Run control periods back to back, ``valves`` ``(k, n_units, 2)``: one command per period.
+
+        The same arithmetic, in the same order, as ``set_valves(valves[i]); step(substeps)`` for
+        each i, but the pressures and muscle gains of all k periods are computed in one go, so
+        Python only sets each period's gain rows between the ``mj_step`` calls.
+        """
+        v = np.clip(np.asarray(valves, dtype=float), 0.0, 1.0)
+        if v.ndim != 3 or v.shape[1:] != self.valves.shape:
+            raise ValueError(f"valves must have shape (k, {', '.join(map(str, self.valves.shape))}), got {v.shape}")
+        if self.config.muscle_friction == "coulomb":  # its friction loss reads the current lengths
+            for vi in v:
+                self.set_valves(vi)
+                self.step(self._substeps)
+            return
+        m, d, tau, k = self.model, self.data, self.config.pressure_tau, self._substeps
+        dt = k * m.opt.timestep
+        decay = np.exp(-dt / tau)
+        target = v * self.config.supply_pressure
+        mean = np.empty_like(target)
+        p = self.pressure
+        for i in range(len(v)):
+            gap = p - target[i]
+            mean[i] = target[i] + gap * (tau / dt) * (1.0 - decay)
+            p = target[i] + gap * decay
+        rows = self._gain_rows(mean)
+        prm, act = m.actuator_gainprm, self._mus_a
+        for i in range(len(v)):
+            prm[act, :2] = rows[i]
+            self._hold_spin()
+            mujoco.mj_step(m, d, nstep=k)
+            self._imu_sum += d.sensordata[self._imu_adr]
+            self._imu_n += 1
+        self.pressure = p
+        if len(v):
+            self.valves = v[-1]
 
     def node_positions(self) -> np.ndarray:
         """World positions of all nodes, ``(n_units, 12, 3) float``, m."""
