@@ -52,6 +52,10 @@ SQUEEZE_TIME = 0.3
 MAX_SQUEEZE = 0.006
 
 
+#: Without an explicit start, starts this far apart after the world's own are tried in turn, m.
+DEFAULT_START_STEP = 0.05
+
+
 class SimulationDiverged(RuntimeError):
     """The simulation produced NaNs, MuJoCo warnings, absurd speeds or implausible contact forces."""
 
@@ -129,7 +133,8 @@ class Simulation:
     config : RobotConfig
     materials : Materials, optional
     start_s : float or sequence of float, optional
-        Arc length of the robot's rear end (default: the world's start).  A sequence gives
+        Arc length of the robot's rear end (default: the world's start, then every
+        :data:`DEFAULT_START_STEP` further in along the first metre until one fits).  A sequence gives
         candidates, tried in order: the first where the settled robot clears the walls by
         :data:`PLACEMENT_CLEARANCE` is used (the others are logged as rejected);
         :class:`PlacementError` if none does.
@@ -145,7 +150,12 @@ class Simulation:
                  settle: float = SETTLE_TIME, sanity: bool = True):
         self.world, self.schedule, self.config, self.sanity = world, schedule, config, sanity
         self.label = f"world {world.name!r} seed {world.seed}"
-        candidates = [None] if start_s is None else [float(x) for x in np.atleast_1d(start_s)]
+        if start_s is None:  # the world's start, then further in along its first metre
+            s0 = world.start_pose().s
+            candidates = [None] + [s0 + k * DEFAULT_START_STEP for k in range(1, 21) if s0 + k * DEFAULT_START_STEP
+                                   < world.length - 0.5]
+        else:
+            candidates = [float(x) for x in np.atleast_1d(start_s)]
         origin, self._rotation = placement(world, config, candidates[0])
         spec = build_spec(config, world, origin, self._rotation, materials)
         self.model = spec.compile()
