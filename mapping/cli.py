@@ -1,4 +1,9 @@
-"""The ``mapping`` console script: ``explore`` (simulate, recognise, map, score, report) and ``report``."""
+"""The ``mapping`` console script.
+
+``explore`` records one crawl (into ``OUT/episode``) and maps it; ``run`` maps recorded episodes of
+any dataset without simulating; ``benchmark`` runs explorations over worlds and seeds and
+aggregates them; ``report`` compares explore/run output folders in one page.
+"""
 
 from __future__ import annotations
 
@@ -12,6 +17,8 @@ from pathlib import Path
 def _explore(args) -> int:
     from tqdm import tqdm
 
+    from simdata.dataset import DatasetError
+
     from .explore import ExploreConfig, ExploreError, explore
 
     try:
@@ -24,18 +31,71 @@ def _explore(args) -> int:
     except (ExploreError, ValueError, FileNotFoundError) as exc:
         print(f"mapping explore: error: {exc}", file=sys.stderr)
         return 2
-    bar = tqdm(total=round(config.target_travel, 2), desc="explore", unit="m", disable=args.no_progress,
-               bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} m [{elapsed}<{remaining}]")
+    bar = tqdm(total=round(config.target_travel, 2), desc="explore: simulate", unit="m", disable=args.no_progress,
+               bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} m [{elapsed}]")
 
     def progress(stage, travelled):
-        bar.n = round(min(max(travelled, 0.0), config.target_travel), 3)
+        if stage == "simulate":
+            bar.n = round(min(max(travelled, 0.0), config.target_travel), 3)
+        bar.set_description(f"explore: {stage}")
         bar.refresh()
 
-    metrics = explore(config, args.out, progress=progress)
+    try:
+        metrics = explore(config, args.out, progress=progress)
+    except (DatasetError, ValueError) as exc:
+        bar.close()
+        print(f"mapping explore: error: {exc}", file=sys.stderr)
+        return 2
     bar.close()
     keys = ("accuracy_mm", "completeness_mm", "chamfer_l1_mm", "fscore", "ate_mm", "drift_pct", "path_length_m")
     print(json.dumps({k: metrics[k] for k in keys}))
     print(f"wrote {Path(args.out) / 'report.html'}")
+    return 0
+
+
+def _run(args) -> int:
+    from simdata.dataset import DatasetError
+
+    from .explore import ExploreError, run
+
+    try:
+        episodes = None if args.episodes is None else [int(k) for k in args.episodes.split(",") if k.strip()]
+        results = run(args.data, args.out, episodes=episodes, mode=args.mode, model=args.model,
+                      progress=None if args.no_progress else (lambda stage, x: print(f"mapping run: {stage}",
+                                                                                     file=sys.stderr)))
+    except (DatasetError, ExploreError, ValueError, FileNotFoundError) as exc:
+        print(f"mapping run: error: {exc}", file=sys.stderr)
+        return 2
+    keys = ("chamfer_l1_mm", "fscore", "drift_pct")
+    for m in results:
+        print(json.dumps({k: m[k] for k in keys}))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _benchmark(args) -> int:
+    from tqdm import tqdm
+
+    from .benchmark import BenchmarkConfig, benchmark
+    from .explore import ExploreError
+
+    try:
+        config = BenchmarkConfig(worlds=args.worlds, seeds=args.seeds, length=args.length, max_time=args.max_time,
+                                 travel=args.travel, mode=args.mode, model=args.model, video=args.video)
+    except (ExploreError, ValueError) as exc:
+        print(f"mapping benchmark: error: {exc}", file=sys.stderr)
+        return 2
+    with tqdm(total=len(config.runs()), desc="benchmark", unit="run", disable=args.no_progress) as bar:
+        try:
+            doc = benchmark(config, args.out, workers=args.workers, backend=args.backend,
+                            progress=lambda r: (bar.set_postfix_str(f"{r['world']} seed {r['seed']}"), bar.update()))
+        except (ExploreError, ValueError) as exc:
+            print(f"mapping benchmark: error: {exc}", file=sys.stderr)
+            return 2
+    o = doc["overall"]
+    print(json.dumps({k: {s: round(o[k][s], 4) for s in ("mean", "sd", "median", "worst")}
+                      for k in ("fscore/10", "chamfer_l1_mm", "drift_pct") if k in o}))
+    print(f"wrote {Path(args.out) / 'benchmark.json'} and report.html")
     return 0
 
 
@@ -45,7 +105,7 @@ def _report(args) -> int:
 
     try:
         runs = [load_run(d) for d in args.dirs]
-    except (ExploreError, OSError, KeyError) as exc:
+    except (ExploreError, OSError, KeyError, ValueError) as exc:
         print(f"mapping report: error: {exc}", file=sys.stderr)
         return 2
     out = args.out or Path(args.dirs[0]).parent
@@ -70,6 +130,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-video", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_explore)
+    p = sub.add_parser("run", help="map recorded episodes of a dataset (no simulation)")
+    p.add_argument("--data", type=Path, required=True, help="dataset folder (e.g. an explore run's OUT/episode)")
+    p.add_argument("--episodes", help="comma-separated episode indices (default all)")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--mode", default="estimated", help="estimated or oracle")
+    p.add_argument("--model", help="recogniser run or model folder (default: the shipped model)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_run)
+    p = sub.add_parser("benchmark", help="explorations over worlds and seeds, aggregated (mean, sd, median, worst)")
+    p.add_argument("--worlds", default="cave,pipe")
+    p.add_argument("--seeds", default="0-4", help="e.g. 0-4 or 0,3,7")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--backend", default="local", help="local or ray")
+    p.add_argument("--length", type=float, default=3.0)
+    p.add_argument("--max-time", type=float, default=500.0)
+    p.add_argument("--travel", type=float)
+    p.add_argument("--mode", default="estimated")
+    p.add_argument("--model")
+    p.add_argument("--video", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_benchmark)
     p = sub.add_parser("report", help="compare several explore runs in one page")
     p.add_argument("dirs", nargs="+", help="explore output folders")
     p.add_argument("--out", type=Path, help="where to write comparison.html (default: beside the first run)")

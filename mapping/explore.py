@@ -127,66 +127,164 @@ def load_recognizer(model: str | None):
     return recog.ShapeRecognizer(net, n_units=5), meta
 
 
-def simulate(config: ExploreConfig, world, progress: Callable[[float], None] | None = None, video_path=None) -> dict:
-    """Crawl and record; returns arrays (time-major) and the true contacts."""
-    from simdata import frames
+EPISODE_DIR = "episode"
+"""Where ``explore`` saves the crawl it records, as a one-episode dataset (``mapping run`` reads it)."""
+
+
+def record_crawl(config: ExploreConfig, world, progress: Callable[[float], None] | None = None, video_path=None):
+    """Crawl until the centroid has travelled ``config.target_travel`` or ``max_time`` passed.
+
+    One episode through ``simdata.record.record`` (the suite's one recorder): six bumpers per
+    unit, the travelling wave, the thread and IMU sensor models of ``config.sensor``.
+
+    Returns
+    -------
+    arrays : dict
+        The episode in the dataset schema (``simdata.dataset.FEATURES``).
+    attrs : dict
+        The episode file's attributes (world, gait, robot, episode).
+    """
     from simdata.gait import TravellingWave
+    from simdata.record import record
     from simdata.robot import VERTICAL_BUMPERS, RobotConfig
-    from simdata.sensors import sensor_model
-    from simdata.sim import Simulation
 
     rconf = RobotConfig(bumper_nodes=VERTICAL_BUMPERS)
-    sim = Simulation(world, TravellingWave(rconf.n_units, config.period, config.delay, reverse=True), rconf)
-    writer = None
-    if video_path is not None:
-        from simdata.render import VideoWriter, camera_for
-
-        writer = VideoWriter(sim.model, video_path, **camera_for(sim._start.heading))
-    dt = 1.0 / config.rate
+    gait = TravellingWave(rconf.n_units, config.period, config.delay, reverse=True)
+    state = {"writer": None, "travelled": 0.0}
     frame_every = int(round(config.rate))  # one video frame per simulated second
-    rec = {k: [] for k in ("time", "lengths", "valves", "nodes", "R", "t")}
-    cpos, cnorm, cstep, cunit = [], [], [], []
-    i = 0
-    while True:
-        X = sim.nodes()
-        R, t = frames.unit_pose(X)
-        rec["time"].append(sim.time)
-        rec["lengths"].append(sim.thread_lengths())
-        rec["valves"].append(sim.robot.valves.copy())
-        rec["nodes"].append(X)
-        rec["R"].append(R)
-        rec["t"].append(t)
-        c = sim.contacts()
-        keep = c["force"] > 0.05
-        cpos.append(c["pos"][keep])
-        cnorm.append(c["normal"][keep])
-        cstep.append(np.full(int(keep.sum()), i))
-        cunit.append(c["unit"][keep])
-        if writer is not None and i % frame_every == 0:
-            writer.frame(sim.data, sim.centroid())
-        travelled = sim.progress() - sim.start_progress if i % 25 == 0 else None
-        if travelled is not None and progress:
-            progress(travelled)
-        if (travelled is not None and travelled >= config.target_travel) or sim.time >= config.max_time:
-            break
-        sim.advance(dt)
-        i += 1
-    if writer is not None:
-        writer.close()
-    out = {k: np.array(v) for k, v in rec.items()}
-    out["readings"] = sensor_model(config.sensor).apply(out["lengths"], config.rate,
-                                                        np.random.default_rng([config.seed, 7]))
-    out["shapes_true"] = np.einsum("tkji,tknj->tkni", out["R"], out["nodes"] - out["t"][..., None, :])
-    out["contact_points"] = np.concatenate(cpos)
-    out["contact_normals"] = np.concatenate(cnorm)
-    out["contact_step"] = np.concatenate(cstep)
-    out["contact_unit"] = np.concatenate(cunit)
-    out["bumper_config"] = rconf
-    return out
+
+    def on_frame(sim, i):
+        if video_path is not None and state["writer"] is None:
+            from simdata.render import VideoWriter, camera_for
+
+            state["writer"] = VideoWriter(sim.model, video_path, **camera_for(sim._start.heading))
+        if state["writer"] is not None and i % frame_every == 0:
+            state["writer"].frame(sim.data, sim.centroid())
+        if i % 25 == 0:
+            state["travelled"] = sim.progress() - sim.start_progress
+            if progress:
+                progress(state["travelled"])
+
+    def stop(sim):
+        return state["travelled"] >= config.target_travel
+
+    try:
+        ep = record(world, gait, rconf, duration=config.max_time + 1.0 / config.rate, rate=config.rate,
+                    sensor=config.sensor, rng=np.random.default_rng([config.seed, 7]), stop=stop, on_frame=on_frame)
+    finally:
+        if state["writer"] is not None:
+            state["writer"].close()
+    attrs = {"world": world.to_dict(), "gait": gait.to_dict(), "robot": dataclasses.asdict(rconf),
+             "episode": {"index": 0, "seed": config.seed, "start_s": ep.info["start_s"],
+                         "progress_m": ep.info["progress_m"], "sensor": config.sensor,
+                         "explore": dataclasses.asdict(config)}}
+    return ep.arrays, attrs
+
+
+def save_episode(directory, arrays: dict, attrs: dict, rate: float, sensor: str) -> Path:
+    """Write one recorded crawl as a one-episode dataset in ``directory`` (atomic files)."""
+    from simdata import dataset
+    from simdata.sensors import imu_model, sensor_model
+
+    directory = Path(directory)
+    if (directory / dataset.INFO_FILE).exists():  # re-running into the same folder replaces it
+        (directory / dataset.INFO_FILE).unlink()
+    info = dataset.init_dataset(directory, {"name": "mapping.explore"}, rate, len(arrays["valves"][0]),
+                                {**sensor_model(sensor).to_dict(), "level": sensor, "imu": imu_model(sensor).to_dict()})
+    entry = dataset.write_episode(directory, 0, arrays, attrs, dataset.split_of(int(attrs["world"]["seed"])))
+    dataset.add_episode(info, entry)
+    dataset.write_info(directory, info)
+    return directory
+
+
+def load_episode(data, index: int) -> dict:
+    """A recorded episode, checksum-verified, as the mapping stages read it.
+
+    Returns
+    -------
+    dict
+        ``time`` (T,), ``lengths``/``readings`` (T, U, 24), ``valves`` (T, U, 2), ``nodes`` (T, U, 12, 3),
+        ``R`` (T, U, 3, 3), ``t`` (T, U, 3), ``shapes_true`` (T, U, 12, 3), the true wall contacts
+        above 0.05 N (``contact_points``/``contact_normals`` (c, 3), ``contact_step``/``contact_unit``
+        (c,) int), ``contact_truth`` (dict of (T, U)), ``world`` (rebuilt from its recorded name,
+        seed and parameters), ``bumper_config`` (the RobotConfig), ``period``, ``delay``, ``rate``,
+        ``attrs``.  Lengths in m.
+    """
+    from simdata import dataset, worlds
+    from simdata.robot import RobotConfig
+
+    ds = dataset.Dataset(data)
+    a = ds.load(index, verify=True)
+    attrs = a["attrs"]
+    f64 = lambda k: np.asarray(a[k], dtype=np.float64)  # noqa: E731
+    start = a["contacts/start"]
+    step = np.repeat(np.arange(len(start) - 1), np.diff(start))
+    keep = a["contacts/force"] > 0.05
+    fields = {f.name for f in dataclasses.fields(RobotConfig)}
+    robot = {k: tuple(v) if isinstance(v, list) else v for k, v in attrs["robot"].items() if k in fields}
+    where = ds.path(index)
+    try:
+        world = worlds.world_from_dict(attrs["world"])
+        rconf = RobotConfig(**robot)
+        period, delay = float(attrs["gait"]["period"]), float(attrs["gait"]["delay"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise dataset.DatasetError(f"{where}: episode attributes cannot be used ({type(exc).__name__}: {exc})") from None
+    return {
+        "time": f64("time"), "lengths": f64("thread/length"), "readings": f64("thread/reading"),
+        "valves": f64("valves"), "nodes": f64("nodes/world"), "R": f64("pose/rotation"), "t": f64("pose/translation"),
+        "shapes_true": f64("nodes/unit"),
+        "contact_points": f64("contacts/pos")[keep], "contact_normals": f64("contacts/normal")[keep],
+        "contact_step": step[keep], "contact_unit": a["contacts/unit"][keep].astype(np.int64),
+        "contact_truth": {k.split("/")[1]: f64(k) for k in dataset.FEATURES if k.startswith("contact_truth/")},
+        "world": world, "bumper_config": rconf, "period": period, "delay": delay, "rate": ds.rate_hz, "attrs": attrs,
+    }
 
 
 def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] | None = None) -> dict:
-    """Run every stage and write ``metrics.json``, meshes, MP4 and ``report.html`` into ``out``."""
+    """Record one crawl into ``out/episode`` (a dataset), then map it with :func:`run_episode`.
+
+    Writes ``metrics.json``, meshes, MP4 and ``report.html`` into ``out``; the same bytes as
+    ``mapping run --data out/episode`` gives.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    recognizer = None if config.mode == "oracle" and config.model is None else load_recognizer(config.model)
+    world = _world(config)
+    t0 = time.perf_counter()
+    arrays, attrs = record_crawl(config, world, progress=(lambda d: progress("simulate", d)) if progress else None,
+                                 video_path=out / "explore.mp4" if config.video else None)
+    save_episode(out / EPISODE_DIR, arrays, attrs, config.rate, config.sensor)
+    simulate_s = time.perf_counter() - t0
+    return run_episode(out / EPISODE_DIR, 0, out, mode=config.mode, recognizer=recognizer,
+                       timings={"simulate_s": simulate_s}, progress=progress)
+
+
+def run(data, out, episodes=None, mode: str = "estimated", model: str | None = None,
+        progress: Callable[[str, float], None] | None = None) -> list[dict]:
+    """``mapping run``: map recorded episodes of the dataset ``data`` without simulating.
+
+    One episode writes its outputs into ``out``; several write ``out/episode_{k:06d}/`` each.
+    """
+    from simdata import dataset
+
+    if mode not in MODES:
+        raise ExploreError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    ds = dataset.Dataset(data)
+    indices = [e["index"] for e in ds.episodes()] if episodes is None else [int(k) for k in episodes]
+    for k in indices:
+        ds.path(k)  # unknown indices fail before any work
+    recognizer = None if mode == "oracle" and model is None else load_recognizer(model)
+    out = Path(out)
+    results = []
+    for k in indices:
+        target = out if len(indices) == 1 else out / f"episode_{k:06d}"
+        results.append(run_episode(data, k, target, mode=mode, recognizer=recognizer, progress=progress))
+    return results
+
+
+def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=None, timings: dict | None = None,
+                progress: Callable[[str, float], None] | None = None) -> dict:
+    """Recognise, dead-reckon, map and score one recorded episode; write every artefact into ``out``."""
     from mapping import contacts as C
     from mapping import evaluate as E
     from mapping import odometry as O
@@ -195,15 +293,17 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    timings = {}
-    recognizer, meta = (None, {}) if config.mode == "oracle" and config.model is None else load_recognizer(config.model)
-    world = _world(config)
-    t0 = time.perf_counter()
-    rec = simulate(config, world, progress=(lambda d: progress("simulate", d)) if progress else None,
-                   video_path=out / "explore.mp4" if config.video else None)
-    timings["simulate_s"] = time.perf_counter() - t0
+    timings = dict(timings or {})
+    rec = load_episode(data, index)
+    recognizer, meta = (None, {}) if recognizer is None else recognizer
+    world = rec["world"]
+    label = rec["attrs"]["world"]["name"]
+    seed = int(rec["attrs"]["world"]["seed"])
+    explore_cfg = rec["attrs"].get("episode", {}).get("explore", {})
+    world_name = explore_cfg.get("world", label)
+    rate, period = rec["rate"], rec["period"]
     T = len(rec["time"])
-    cycle = max(1, int(round(5 * config.period * config.rate)))
+    cycle = max(1, int(round(5 * period * rate)))
     traj_true = _cycle_mean(rec["nodes"].reshape(T, -1, 3).mean(axis=1), cycle)
     grip = O.grip_from_valves(rec["valves"])
     # The pad's effective reach along the unit's radial direction is less than its 25 mm at rest
@@ -211,6 +311,8 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
     # (median signed wall distance 0 with true nodes in a cave).
     reach = np.minimum(C.node_reach(rec["bumper_config"]), EFFECTIVE_PAD_REACH)
 
+    if progress:
+        progress("recognise", 0.0)
     t0 = time.perf_counter()
     shapes_est = None
     if recognizer is not None:
@@ -219,7 +321,6 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
     timings["recognise_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-
     def surface(nodes):
         cloud = C.contacts_from_nodes(nodes, grip, reach=reach, per_episode=False)
         return cloud.subset(np.arange(0, len(cloud), 5))  # every 5th frame: 10 Hz of wall points
@@ -272,14 +373,14 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
         results["estimated"] = est_run["metrics"]
     timings["map_and_score_s"] = time.perf_counter() - t0
 
-    if config.mode == "oracle":
+    if mode == "oracle":
         head, head_tube, head_mesh, head_cloud = oracle_run, oracle_tube, oracle_mesh, true_cloud
     else:
         head, head_tube, head_mesh, head_cloud = est_run, est_tube, est_mesh, surface(odo.nodes)
     m = head["metrics"]
     path_length = float(np.sum(np.linalg.norm(np.diff(traj_true, axis=0), axis=1)))
     metrics = {
-        "mode": config.mode, "world": config.world, "seed": config.seed,
+        "mode": mode, "world": world_name, "seed": seed,
         "accuracy_mm": 1000 * m["accuracy"], "completeness_mm": 1000 * m["completeness"],
         "chamfer_l1_mm": 1000 * m["chamfer_l1"],
         "fscore": {"5": m["fscore_5mm"], "10": m["fscore_10mm"], "20": m["fscore_20mm"]},
@@ -293,9 +394,9 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
                             "20": head_tube["metrics"]["fscore_20mm"]}},
         "attribution": _si_to_mm(results),
         "model": meta.get("extra", {}).get("name") if meta else None,
-        "timings_s": timings,
-        "mapping_s_per_m": (stage_s["oracle contacts" if config.mode == "oracle" else "estimated"]
-                            + timings.get("odometry_s", 0.0)) / max(metrics_progress(world, traj_true), 1e-6),
+        "timings_s": {**timings, "mapping_s_per_m": (stage_s["oracle contacts" if mode == "oracle" else "estimated"]
+                                                     + timings.get("odometry_s", 0.0))
+                      / max(metrics_progress(world, traj_true), 1e-6)},
     }
     RC.export_mesh(head_mesh, out / "reconstruction_poisson.ply")
     RC.export_mesh(head_tube.get("recon") or head_mesh, out / "reconstruction_tube.ply")
@@ -306,8 +407,8 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
                         estimated=head["traj_est"] if head["traj_est"] is not None else traj_true,
                         **{f"profile_{k}": np.asarray(v) for k, v in prof.items()})
     _write_json(out / "metrics.json", metrics)
-    head["metrics"] = {**head["metrics"], "mode": config.mode}
-    write_report(out, [head], title=f"Mapping by touch: {config.world} seed {config.seed} ({config.mode})")
+    head["metrics"] = {**head["metrics"], "mode": mode}
+    write_report(out, [head], title=f"Mapping by touch: {world_name} seed {seed} ({mode})")
     return metrics
 
 
@@ -359,7 +460,7 @@ def _si_to_mm(d):
 
 
 def _write_json(path: Path, doc: dict) -> None:
-    from simdata.statics_study import write_json_atomic
+    from simdata.io import write_json_atomic
 
     write_json_atomic(path, doc, default=float, allow_nan=True)
 
@@ -371,8 +472,13 @@ def load_run(directory) -> dict:
     d = Path(directory)
     if not (d / "metrics.json").is_file():
         raise ExploreError(f"{d}: no metrics.json (not a mapping explore output)")
-    metrics = json.loads((d / "metrics.json").read_text())
-    z = np.load(d / "trajectory.npz")
+    from simdata.io import read_json
+
+    metrics = read_json(d / "metrics.json", "metrics file")
+    try:
+        z = np.load(d / "trajectory.npz")
+    except (OSError, ValueError) as exc:
+        raise ExploreError(f"{d / 'trajectory.npz'}: unreadable ({type(exc).__name__}: {exc})") from None
     prof = {k[len("profile_"):]: z[k] for k in z.files if k.startswith("profile_")}
     si = {"accuracy": metrics["accuracy_mm"] / 1000, "completeness": metrics["completeness_mm"] / 1000,
           "chamfer_l1": metrics["chamfer_l1_mm"] / 1000, "fscore_5mm": metrics["fscore"]["5"],
@@ -386,4 +492,5 @@ def load_run(directory) -> dict:
             "profile": prof or None}
 
 
-__all__ = ["ExploreConfig", "load_run", "ExploreError", "explore", "simulate", "load_recognizer", "EXPLORE_WORLDS", "MODES"]
+__all__ = ["ExploreConfig", "load_run", "ExploreError", "explore", "run", "run_episode", "record_crawl", "save_episode",
+           "load_episode", "load_recognizer", "EXPLORE_WORLDS", "MODES", "EPISODE_DIR"]

@@ -334,6 +334,8 @@ def write_report(out_dir: str | pathlib.Path, runs: list[dict], title: str = "Ma
             f"</script><script type=\"text/javascript\">{get_plotlyjs()}</script></head><body>")
     page = head + "\n".join(parts) + "</body></html>"
     path = out_dir / filename
-    path.write_text(page, encoding="utf-8")
+    from simdata.io import write_text_atomic
+
+    write_text_atomic(path, page)
     logger.info("wrote %s (%.1f MB, %d runs, %d figures)", path, len(page) / 1e6, len(runs), n_figs)
     return path

@@ -629,7 +629,7 @@ class Dataset:
             raise DatasetError(f"{self.root / INFO_FILE}: no episode with index {index}")
         return self.root / self._by_index[int(index)]["file"]
 
-    def load(self, index: int, features: Iterable[str] | None = None) -> dict:
+    def load(self, index: int, features: Iterable[str] | None = None, verify: bool = False) -> dict:
         """Arrays of one episode.
 
         Parameters
@@ -638,6 +638,8 @@ class Dataset:
             Episode index (``entry["index"]``).
         features : iterable of str, optional
             Feature paths to read (default all of :data:`FEATURES`).
+        verify : bool
+            First check the file's sha256 against ``info.json`` (:class:`DatasetError` on a mismatch).
 
         Returns
         -------
@@ -650,6 +652,12 @@ class Dataset:
         if unknown:
             raise DatasetError(f"{self.root}: unknown feature(s) {', '.join(unknown)}")
         path = self.path(index)
+        if verify:
+            if not path.is_file():
+                raise DatasetError(f"{path}: episode file missing")
+            digest, want = _sha256(path), str(self._by_index[int(index)].get("sha256"))
+            if digest != want:
+                raise DatasetError(f"{path}: checksum mismatch (sha256 {digest[:12]}..., info.json says {want[:12]}...)")
         h5 = _open_h5(path)
         try:
             with h5:

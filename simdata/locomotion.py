@@ -233,7 +233,7 @@ def findings(records: list[dict]) -> dict:
 def run_locomotion(out: Path, quick: bool = False, scenarios=SCENARIOS, video: bool = True,
                    progress: Callable[[str], None] | None = None) -> dict:
     """Run the plan, write ``locomotion.json``, plots and MP4s into ``out``; returns the document."""
-    from .statics_study import write_json_atomic
+    from .io import write_json_atomic
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

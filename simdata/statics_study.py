@@ -10,8 +10,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import os
-import tempfile
 from pathlib import Path
 from typing import Callable
 
@@ -20,6 +18,7 @@ import numpy as np
 from . import t6
 from .materials import Materials, load_materials
 from .params import GEOMETRY, MM, MPA, SUPPLY, friction_variant, VARIANTS
+from .io import write_json_atomic
 from .statics import PAPER_MEASURED, Solver, UnitModel
 
 log = logging.getLogger(__name__)
@@ -147,24 +146,6 @@ def run_study(config: StudyConfig = StudyConfig(), progress: Callable[[int], Non
 def n_items(config: StudyConfig) -> int:
     """Work items reported through ``progress`` by :func:`run_study`."""
     return len(config.models) * 2 * (len(config.natural_lengths_mm) + 1) + 1
-
-
-def write_json_atomic(path: Path, doc: dict, **dump_kw) -> None:
-    """Write JSON through a temporary file and rename, so a crash never leaves half a file.
-
-    ``dump_kw`` go to ``json.dump`` (default ``allow_nan=False``).  The file is world-readable
-    like any other output (``mkstemp`` alone would make it 0600).
-    """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        os.fchmod(fd, 0o644)
-        with os.fdopen(fd, "w") as fh:
-            json.dump(doc, fh, indent=1, **{"allow_nan": False, **dump_kw})
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_study(out_dir: Path | str, config: StudyConfig = StudyConfig(),

@@ -52,3 +52,61 @@ def test_bad_arguments_and_missing_model_fail_clearly(tmp_path, capsys):
     assert "model" in err and len(err.strip().splitlines()) == 1
     assert mapping_main(["report", str(tmp_path / "none")]) == 2
     assert not (tmp_path / "a").exists()
+
+
+def _deterministic(m):
+    return {k: v for k, v in m.items() if k != "timings_s"}
+
+
+def test_explore_equals_run_on_its_saved_episode(tmp_path, tiny_model):
+    out = tmp_path / "explore"
+    args = ["--model", str(tiny_model), "--no-progress"]
+    assert mapping_main(["explore", "--world", "cave", "--seed", "3", "--length", "1.5", "--travel", "0.05",
+                         "--max-time", "5", "--out", str(out), "--no-video", *args]) == 0
+    assert (out / "episode" / "info.json").is_file()
+    again = tmp_path / "again"
+    assert mapping_main(["run", "--data", str(out / "episode"), "--out", str(again), *args]) == 0
+    a = json.loads((out / "metrics.json").read_text())
+    b = json.loads((again / "metrics.json").read_text())
+    assert _deterministic(a) == _deterministic(b)
+    assert "mapping_s_per_m" in a["timings_s"] and "mapping_s_per_m" not in a  # wall clock kept apart
+    for name in ("trajectory.npz", "contacts.ply", "reconstruction_poisson.ply"):
+        assert (out / name).read_bytes() == (again / name).read_bytes(), name
+
+
+def test_run_and_report_fail_in_one_line_on_corrupt_files(tmp_path, tiny_model, capsys):
+    out = tmp_path / "explore"
+    assert mapping_main(["explore", "--world", "pipe", "--seed", "1", "--length", "1.5", "--travel", "0.05",
+                         "--max-time", "3", "--out", str(out), "--no-video", "--model", str(tiny_model),
+                         "--no-progress"]) == 0
+    capsys.readouterr()
+    ep = next((out / "episode" / "episodes").glob("*.h5"))
+    data = ep.read_bytes()
+    ep.write_bytes(data[: len(data) // 2])  # truncated
+    assert mapping_main(["run", "--data", str(out / "episode"), "--out", str(tmp_path / "r"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and ep.name in err
+    (out / "metrics.json").write_text("{not json")
+    assert mapping_main(["report", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "metrics.json" in err
+
+
+def test_tiny_benchmark_aggregates_and_resumes(tmp_path, tiny_model):
+    args = ["benchmark", "--worlds", "pipe", "--seeds", "0-1", "--length", "1.5", "--travel", "0.05",
+            "--max-time", "3", "--model", str(tiny_model), "--out", str(tmp_path / "b"), "--no-progress"]
+    assert mapping_main(args) == 0
+    doc = json.loads((tmp_path / "b" / "benchmark.json").read_text())
+    f = doc["overall"]["fscore/10"]
+    assert f["n"] == 2 and set(f) == {"mean", "sd", "median", "worst", "n"}
+    assert doc["worlds"]["pipe"]["drift_pct"]["worst"] >= doc["worlds"]["pipe"]["drift_pct"]["median"]
+    assert any(k.startswith("attribution/") for k in doc["overall"])
+    first = (tmp_path / "b" / "benchmark.json").read_bytes()
+    # "killed" after one run: its metrics and the aggregate are gone; the other run is skipped
+    (tmp_path / "b" / "runs" / "pipe-1" / "metrics.json").unlink()
+    (tmp_path / "b" / "benchmark.json").unlink()
+    kept = (tmp_path / "b" / "runs" / "pipe-0" / "metrics.json").stat().st_mtime_ns
+    assert mapping_main(args) == 0
+    assert (tmp_path / "b" / "runs" / "pipe-0" / "metrics.json").stat().st_mtime_ns == kept
+    assert (tmp_path / "b" / "benchmark.json").read_bytes() == first
+    assert (tmp_path / "b" / "report.html").stat().st_size > 1000

@@ -37,6 +37,8 @@ import pathlib
 import time
 
 import numpy as np
+
+from simdata.io import write_text_atomic
 import torch
 
 from recog import GeometricBaseline, ModelError, ShapeModel, ShapeRecognizer, load_model
@@ -456,7 +458,7 @@ def evaluate(model_path, data, out, *, split: str = "test", max_frames: int | No
     if mlp_meta is not None:
         doc["mlp_extra"] = {k: mlp_meta.get("extra", {}).get(k) for k in ("step", "val_mean_mm", "data")}
 
-    (out / "metrics.json").write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    write_text_atomic(out / "metrics.json", json.dumps(doc, indent=1, allow_nan=False) + "\n")
     write_plots(doc, rec, sub, out)
     log.info("wrote %s (%.0f s)", out / "metrics.json", timing["total_s"])
     return doc

@@ -34,6 +34,8 @@ import random
 import time
 
 import numpy as np
+
+from simdata.io import write_text_atomic
 import torch
 from torch import nn
 
@@ -623,7 +625,7 @@ def _summary(run, config, st: LoopState, sampler, window, n_params, train_set, v
            "world_size": dist.world_size, "device": str(dist.device), "threads": torch.get_num_threads(),
            "model_dir": str(run / MODEL_DIR)}
     if dist.is_main:
-        (run / "summary.json").write_text(json.dumps(doc, indent=2) + "\n")
+        write_text_atomic(run / "summary.json", json.dumps(doc, indent=2) + "\n")
     return doc
 
 

@@ -1,0 +1,223 @@
+"""``mapping benchmark``: explorations over worlds and seeds, aggregated with their spread.
+
+Every ``(world, seed)`` is one ``mapping explore`` run (:func:`mapping.explore.explore`) into
+``OUT/runs/{world}-{seed}/``; a run whose ``metrics.json`` is already there and readable is not run
+again, so a killed benchmark resumes where it stopped.  ``OUT/benchmark.json`` holds, per world
+and overall, the mean, sd (sample, ddof 1), median and worst (and n) of every headline metric and
+of every numeric attribution entry, and the list of runs; ``OUT/report.html`` compares them.
+
+Runs are independent processes (``local``: a process pool; ``ray``: Ray tasks, the suite's
+scale-out engine, as for ``simdata generate``).  Each run is seeded by its own world seed, so the
+aggregate does not depend on the worker count or backend.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import html
+import json
+import logging
+import math
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .explore import EXPLORE_WORLDS, ExploreConfig, ExploreError
+
+log = logging.getLogger(__name__)
+
+HEADLINE = ("fscore/5", "fscore/10", "fscore/20", "chamfer_l1_mm", "accuracy_mm", "completeness_mm", "p95_mm",
+            "ate_mm", "drift_pct", "radius_mae_mm", "tube/chamfer_l1_mm", "tube/fscore/10", "path_length_m",
+            "progress_m")
+"""Headline metrics of ``metrics.json`` ('/' descends into nested dicts)."""
+HIGHER_IS_BETTER = ("fscore", "precision", "recall", "path_length", "progress")
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0-4"`` -> [0, 1, 2, 3, 4]; ``"0,3,7"`` and mixes like ``"0-2,9"`` too."""
+    out: list[int] = []
+    try:
+        for part in str(text).split(","):
+            part = part.strip()
+            if "-" in part:
+                a, b = (int(x) for x in part.split("-", 1))
+                if b < a:
+                    raise ValueError
+                out.extend(range(a, b + 1))
+            elif part:
+                out.append(int(part))
+    except ValueError:
+        raise ExploreError(f"seeds must look like 0-4 or 0,3,7, got {text!r}") from None
+    if not out or min(out) < 0:
+        raise ExploreError(f"seeds must be non-negative integers, got {text!r}")
+    return sorted(set(out))
+
+
+def _flatten(d: dict, prefix: str = "") -> dict[str, float]:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "/"))
+        elif isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v)):
+            out[key] = float(v)
+    return out
+
+
+def summarise(values: list[float], higher_is_better: bool) -> dict:
+    """mean, sd (ddof 1; 0 for one value), median, worst and n of a list of numbers."""
+    a = np.asarray(values, dtype=float)
+    return {"mean": float(a.mean()), "sd": float(a.std(ddof=1)) if len(a) > 1 else 0.0,
+            "median": float(np.median(a)), "worst": float(a.min() if higher_is_better else a.max()), "n": int(len(a))}
+
+
+def aggregate(runs: list[dict]) -> dict:
+    """Per world and overall statistics of the headline metrics and the attribution rows."""
+    def block(rows):
+        flat = [_flatten(r["metrics"]) for r in rows]
+        keys = [k for k in HEADLINE if any(k in f for f in flat)]
+        keys += sorted({k for f in flat for k in f if k.startswith("attribution/")})
+        return {k: summarise([f[k] for f in flat if k in f], any(h in k for h in HIGHER_IS_BETTER)) for k in keys}
+
+    by_world: dict[str, list] = {}
+    for r in runs:
+        by_world.setdefault(r["world"], []).append(r)
+    return {"worlds": {w: block(rs) for w, rs in sorted(by_world.items())}, "overall": block(runs)}
+
+
+def _run_one(cfg: dict, out: str) -> dict:
+    """Worker entry: one exploration (skipped if its metrics are already on disk)."""
+    from .explore import explore
+
+    path = Path(out) / "metrics.json"
+    if path.is_file():
+        try:
+            return json.loads(path.read_text())
+        except (OSError, ValueError):
+            log.warning("%s: unreadable, running again", path)
+    return explore(ExploreConfig(**cfg), out)
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchmarkConfig:
+    """A benchmark: every world x seed, each an ``ExploreConfig`` with these settings."""
+
+    worlds: tuple = ("cave", "pipe")
+    seeds: tuple = (0, 1, 2, 3, 4)
+    length: float = 3.0
+    max_time: float = 500.0
+    travel: float | None = None
+    mode: str = "estimated"
+    model: str | None = None
+    video: bool = False
+
+    def __post_init__(self):
+        ws = tuple(w.strip() for w in (self.worlds.split(",") if isinstance(self.worlds, str) else self.worlds))
+        bad = [w for w in ws if w not in EXPLORE_WORLDS]
+        if not ws or bad:
+            raise ExploreError(f"unknown world(s) {bad or ws}; choose from {', '.join(EXPLORE_WORLDS)}")
+        object.__setattr__(self, "worlds", ws)
+        seeds = parse_seeds(self.seeds) if isinstance(self.seeds, str) else tuple(int(s) for s in self.seeds)
+        object.__setattr__(self, "seeds", tuple(seeds))
+        for w in ws:  # validate every run's config before any work
+            self.explore_config(w, self.seeds[0])
+
+    def explore_config(self, world: str, seed: int) -> ExploreConfig:
+        return ExploreConfig(world=world, seed=int(seed), length=self.length, max_time=self.max_time,
+                             travel=self.travel, mode=self.mode, model=self.model, video=self.video)
+
+    def runs(self) -> list[tuple[str, int]]:
+        return [(w, s) for w in self.worlds for s in self.seeds]
+
+
+def benchmark(config: BenchmarkConfig, out, workers: int = 1, backend: str = "local",
+              progress: Callable[[dict], None] | None = None) -> dict:
+    """Run (or resume) the benchmark into ``out``; writes ``benchmark.json`` and ``report.html``."""
+    from simdata.io import write_json_atomic
+
+    if backend not in ("local", "ray"):
+        raise ExploreError(f"backend must be 'local' or 'ray', got {backend!r}")
+    if not (isinstance(workers, int) and 1 <= workers <= 256):
+        raise ExploreError(f"workers must be 1-256, got {workers!r}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "config.json", dataclasses.asdict(config))
+    jobs = {(w, s): (dataclasses.asdict(config.explore_config(w, s)), str(out / "runs" / f"{w}-{s}"))
+            for w, s in config.runs()}
+    results: dict[tuple, dict] = {}
+
+    def done(key, metrics):
+        results[key] = metrics
+        if progress:
+            progress({"world": key[0], "seed": key[1]})
+
+    if backend == "ray":
+        try:
+            import ray
+        except ImportError:
+            raise ExploreError("backend 'ray' needs the optional extra: pip install 'tensegrity-suite[ray]'") from None
+        started = not ray.is_initialized()
+        if started:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, configure_logging=False)
+        try:
+            task = ray.remote(num_cpus=1)(_run_one)
+            refs = {task.remote(*job): key for key, job in jobs.items()}
+            pending = list(refs)
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                done(refs[ready[0]], ray.get(ready[0]))
+        finally:
+            if started:
+                ray.shutdown()
+    elif workers == 1:
+        for key, job in jobs.items():
+            done(key, _run_one(*job))
+    else:
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = {pool.submit(_run_one, *job): key for key, job in jobs.items()}
+            for f in as_completed(futures):
+                done(futures[f], f.result())
+    runs = [{"world": w, "seed": s, "dir": str(Path("runs") / f"{w}-{s}"),
+             "metrics": {k: v for k, v in results[(w, s)].items() if k != "timings_s"}} for w, s in config.runs()]
+    doc = {"config": dataclasses.asdict(config), **aggregate(runs),
+           "runs": [{k: r[k] for k in ("world", "seed", "dir")} | {"headline": {k: v for k, v in _flatten(r["metrics"]).items()
+                                                                              if k in HEADLINE}} for r in runs]}
+    write_json_atomic(out / "benchmark.json", doc)
+    write_benchmark_report(out / "report.html", doc)
+    return doc
+
+
+def write_benchmark_report(path, doc: dict) -> Path:
+    """A self-contained HTML page: per world and overall, mean +- sd, median and worst per metric."""
+    from simdata.io import write_text_atomic
+
+    esc = html.escape
+    parts = ["<!doctype html><html><head><meta charset='utf-8'><title>Mapping benchmark</title><style>",
+             "body{font-family:system-ui,sans-serif;margin:24px}table{border-collapse:collapse;font-size:13px}",
+             "th,td{border:1px solid #ccc;padding:3px 7px;text-align:right}th{background:#f3f3f3}td:first-child{text-align:left}",
+             "</style></head><body><h1>Mapping benchmark</h1>",
+             f"<p>worlds {esc(', '.join(doc['config']['worlds']))}; seeds {esc(', '.join(map(str, doc['config']['seeds'])))}; "
+             f"mode {esc(str(doc['config']['mode']))}. Cells: mean &plusmn; sd (median; worst).</p>"]
+    blocks = {**{f"world {w}": b for w, b in doc["worlds"].items()}, "overall": doc["overall"]}
+    keys = list(dict.fromkeys(k for b in blocks.values() for k in b))
+    parts.append("<table><tr><th>metric</th>" + "".join(f"<th>{esc(n)}</th>" for n in blocks) + "</tr>")
+    for k in keys:
+        cells = []
+        for b in blocks.values():
+            s = b.get(k)
+            cells.append("<td></td>" if s is None else
+                         f"<td>{s['mean']:.4g} &plusmn; {s['sd']:.2g} ({s['median']:.4g}; {s['worst']:.4g})</td>")
+        parts.append(f"<tr><td>{esc(k)}</td>{''.join(cells)}</tr>")
+    parts.append("</table><h2>Runs</h2><ul>")
+    for r in doc["runs"]:
+        parts.append(f"<li><a href='{esc(r['dir'])}/report.html'>{esc(r['world'])} seed {r['seed']}</a></li>")
+    parts.append("</ul></body></html>")
+    write_text_atomic(path, "\n".join(parts))
+    return Path(path)
+
+
+__all__ = ["BenchmarkConfig", "benchmark", "aggregate", "summarise", "parse_seeds", "write_benchmark_report"]

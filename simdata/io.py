@@ -1,0 +1,62 @@
+"""Small file helpers shared by every package: atomic writes and a checksum-verified read.
+
+Every output of the suite (JSON documents, reports, dataset index) is written through a temporary
+file in the same directory and moved into place with ``os.replace``, so a killed job leaves the old
+file or the new one, never half of one; files are world-readable like any other output.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+
+
+def write_bytes_atomic(path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (temporary file + rename); returns the path."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        os.fchmod(fd, 0o644)  # mkstemp alone would make it 0600
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_text_atomic(path, text: str) -> Path:
+    """Write UTF-8 ``text`` to ``path`` atomically."""
+    return write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_json_atomic(path, doc, **dump_kw) -> Path:
+    """Write ``doc`` as indented JSON atomically; ``dump_kw`` go to ``json.dumps`` (default ``allow_nan=False``)."""
+    return write_text_atomic(path, json.dumps(doc, indent=1, **{"allow_nan": False, **dump_kw}))
+
+
+def sha256(path) -> str:
+    """Hex sha256 of a file, read in 1 MiB blocks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def read_json(path, what: str = "JSON file") -> dict:
+    """Read a JSON document; ``ValueError`` with one line naming the file if missing or corrupt."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: {what} not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: corrupt {what} ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
+
+
+__all__ = ["write_bytes_atomic", "write_text_atomic", "write_json_atomic", "sha256", "read_json"]
