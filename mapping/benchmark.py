@@ -155,23 +155,14 @@ def benchmark(config: BenchmarkConfig, out, workers: int = 1, backend: str = "lo
             progress({"world": key[0], "seed": key[1]})
 
     if backend == "ray":
+        from simdata.parallel import ray_imap
+
+        keys = list(jobs)
         try:
-            import ray
-        except ImportError:
-            raise ExploreError("backend 'ray' needs the optional extra: pip install 'tensegrity-suite[ray]'") from None
-        started = not ray.is_initialized()
-        if started:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, configure_logging=False)
-        try:
-            task = ray.remote(num_cpus=1)(_run_one)
-            refs = {task.remote(*job): key for key, job in jobs.items()}
-            pending = list(refs)
-            while pending:
-                ready, pending = ray.wait(pending, num_returns=1)
-                done(refs[ready[0]], ray.get(ready[0]))
-        finally:
-            if started:
-                ray.shutdown()
+            for i, metrics in ray_imap(_run_one, [jobs[k] for k in keys], workers):
+                done(keys[i], metrics)
+        except ImportError as exc:
+            raise ExploreError(str(exc)) from None
     elif workers == 1:
         for key, job in jobs.items():
             done(key, _run_one(*job))

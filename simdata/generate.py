@@ -393,22 +393,12 @@ def generate_dataset(root, config: GenerateConfig, workers: int = 1, backend: st
 
 
 def _ray_map(cfg: dict, root: str, todo: Iterable[int], workers: int):
+    from .parallel import ray_imap
+
     try:
-        import ray
-    except ImportError:
-        raise ConfigError("backend 'ray' needs the optional extra: pip install 'tensegrity-suite[ray]'") from None
-    started = not ray.is_initialized()
-    if started:
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, configure_logging=False)
-    try:
-        task = ray.remote(num_cpus=1)(_run_index)
-        pending = [task.remote(cfg, root, i) for i in todo]
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(ready[0])
-    finally:
-        if started:
-            ray.shutdown()
+        yield from (result for _, result in ray_imap(_run_index, [(cfg, root, i) for i in todo], workers))
+    except ImportError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 __all__ = ["GenerateConfig", "ConfigError", "EpisodeSpec", "draw_episode", "simulate_episode", "generate_dataset",

@@ -113,7 +113,7 @@ class RobotConfig:
     spin_damping: float = 0.005
     spin_armature: float = 2e-5
     muscle_damping: float = 0.2
-    pressure_tau: float = 0.4
+    pressure_tau: float = 0.45
     supply_pressure: float = SUPPLY.pressure
     timestep: float = 0.0025
     control_dt: float = 0.005

@@ -293,8 +293,9 @@ class Simulation:
                 return False
             half = float(self.world.radius_at(s_used))
             if self.world.kind == "open" and gap > -MAX_SQUEEZE and gap < PLACEMENT_CLEARANCE:
-                log.info("%s: passage (half-width %.1f mm) narrower than the settled robot: squeezing it in "
-                         "from %.1f mm of overlap", self.label, 1000 * half, -1000 * gap)
+                log.info("%s: passage (half-width %.1f mm) too narrow for the settled robot (clearance %.1f mm, "
+                         "needs %.1f mm): squeezing it in", self.label, 1000 * half, 1000 * gap,
+                         1000 * PLACEMENT_CLEARANCE)
                 self.start_s = s_used
                 return True
             best = max(best, gap)
