@@ -30,13 +30,9 @@ from typing import Sequence
 import numpy as np
 
 from simdata import frames, t6
+from simdata.t6 import WAIST, WAIST_NAMES as WAIST_NODES  # the node sets live in simdata.t6
 
 logger = logging.getLogger(__name__)
-
-WAIST_NODES: tuple[str, ...] = ("A1^2", "B1^2", "C1^2", "A2^1", "B2^1", "C2^1")
-"""The six waist nodes: farthest from the unit axis, the ones that touch the wall when gripping."""
-WAIST: tuple[int, ...] = tuple(t6.NODE_INDEX[n] for n in WAIST_NODES)
-"""Indices of :data:`WAIST_NODES`."""
 
 
 @dataclasses.dataclass(eq=False)

@@ -532,28 +532,10 @@ def score_profile(centers: np.ndarray, radius_est: np.ndarray, centerline: np.nd
 
 
 def umeyama(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares rigid transform (Umeyama 1991 without scale / Kabsch): ``dst ~ R src + t``.
+    """Least-squares rigid transform ``dst ~ R src + t``: :func:`simdata.frames.rigid_fit` (the one fit)."""
+    from simdata.frames import rigid_fit
 
-    Parameters
-    ----------
-    src, dst : (n, 3) float
-        Corresponding points.
-
-    Returns
-    -------
-    R : (3, 3) float
-        Proper rotation.
-    t : (3,) float
-    """
-    src = np.asarray(src, dtype=float)
-    dst = np.asarray(dst, dtype=float)
-    ms, md = src.mean(axis=0), dst.mean(axis=0)
-    H = (dst - md).T @ (src - ms)
-    U, _, Vt = np.linalg.svd(H)
-    D = np.eye(3)
-    D[2, 2] = np.sign(np.linalg.det(U @ Vt)) or 1.0
-    R = U @ D @ Vt
-    return R, md - R @ ms
+    return rigid_fit(src, dst)
 
 
 def _minimal_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -34,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 
 from simdata import frames
-from simdata.robot import BOTTOM, TOP, WAIST as WAIST_NODES
+from simdata.t6 import BOTTOM, TOP, WAIST as WAIST_NODES
 
 from .metrics import umeyama
 

@@ -28,8 +28,38 @@ def rest_shape(strut_length: float = GEOMETRY.strut_length) -> np.ndarray:
     return _rest_shape(float(strut_length)).copy()
 
 
+def rigid_fit(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares rigid transform ``dst ~ R src + t`` (Kabsch / Umeyama without scale).
+
+    The suite's one rigid fit: unit frames, odometry and trajectory alignment all use it.
+
+    Parameters
+    ----------
+    src, dst : (..., n, 3) float
+        Corresponding points (n >= 3, not collinear, for a unique answer); leading axes batch.
+
+    Returns
+    -------
+    R : (..., 3, 3) float
+        Proper rotation.
+    t : (..., 3) float
+    """
+    src = np.asarray(src, dtype=float)
+    dst = np.asarray(dst, dtype=float)
+    ms, md = src.mean(axis=-2), dst.mean(axis=-2)
+    H = np.einsum("...ni,...nj->...ij", dst - md[..., None, :], src - ms[..., None, :])
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(U @ Vt))
+    D = np.zeros(H.shape)
+    D[..., 0, 0] = 1.0
+    D[..., 1, 1] = 1.0
+    D[..., 2, 2] = np.where(d == 0, 1.0, d)
+    R = U @ D @ Vt
+    return R, md - np.einsum("...ij,...j->...i", R, ms)
+
+
 def unit_pose(X: np.ndarray, strut_length: float = GEOMETRY.strut_length) -> tuple[np.ndarray, np.ndarray]:
-    """Pose of unit(s) from node positions.
+    """Pose of unit(s) from node positions: :func:`rigid_fit` of the rest shape onto them.
 
     Parameters
     ----------
@@ -44,17 +74,8 @@ def unit_pose(X: np.ndarray, strut_length: float = GEOMETRY.strut_length) -> tup
         Origin of the unit frame (node centroid) in the world, m.
     """
     X = np.asarray(X, dtype=float)
-    ref = _rest_shape(float(strut_length))
-    t = X.mean(axis=-2)
-    H = np.einsum("ni,...nj->...ij", ref, X - t[..., None, :])  # cross-covariance ref -> X
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.einsum("...ij,...jk->...ik", U, Vt)))
-    D = np.zeros(H.shape)
-    D[..., 0, 0] = 1.0
-    D[..., 1, 1] = 1.0
-    D[..., 2, 2] = d
-    R = np.einsum("...ji,...jk,...lk->...il", Vt, D, U)  # V D U^T
-    return R, t
+    ref = np.broadcast_to(_rest_shape(float(strut_length)), X.shape)
+    return rigid_fit(ref, X)
 
 
 def to_unit_frame(X: np.ndarray, strut_length: float = GEOMETRY.strut_length) -> np.ndarray:

@@ -30,7 +30,7 @@ from . import __version__, dataset, worlds
 from .gait import TravellingWave
 from .materials import Materials, load_materials
 from .params import GEOMETRY, MPA
-from .robot import RobotConfig
+from .robot import VERTICAL_BUMPERS, RobotConfig
 from .record import record
 from .sensors import imu_model, sensor_model
 from .sim import SimulationDiverged
@@ -237,7 +237,7 @@ def draw_episode(config: GenerateConfig, index: int, attempt: int = 0) -> Episod
     robot = {"bumper_friction": u(config.bumper_friction), "strut_friction": u(config.strut_friction),
              "pressure_tau": u(config.pressure_tau), "supply_pressure": u(config.supply_mpa) * MPA}
     if six:
-        robot["bumper_nodes"] = ["A1^2", "B1^2", "C1^2", "A2^1", "B2^1", "C2^1"]
+        robot["bumper_nodes"] = list(VERTICAL_BUMPERS)
     return EpisodeSpec(index=index, attempt=attempt, world=world, world_seed=world_seed, world_params=params,
                        period=period, delay=delay, supply_pressure=robot["supply_pressure"], robot=robot,
                        rubber_scale=u(config.rubber_scale), gmax_scale=u(config.gmax_scale),

@@ -36,14 +36,12 @@ log = logging.getLogger(__name__)
 
 # Paper frame (unit axis z) -> world (robot axis x): the cyclic permutation (x, y, z) -> (z, x, y).
 AXIS_TO_WORLD = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-WAIST = tuple(t6.NODE_INDEX[n] for n in ("A1^2", "B1^2", "C1^2", "A2^1", "B2^1", "C2^1"))
+WAIST, TOP, BOTTOM = t6.WAIST, t6.TOP, t6.BOTTOM  # node sets live in t6
 #: Six anti-slip bumpers per unit (all waist nodes), as for the vertical pipe (Sec. IV-B.3).
-VERTICAL_BUMPERS = ("A1^2", "B1^2", "C1^2", "A2^1", "B2^1", "C2^1")
+VERTICAL_BUMPERS = t6.WAIST_NAMES
 MAX_MUSCLE_FORCE = 100.0  # N; only a clamp (Eq. 10 at 0.5 MPa is < 10 N over the working range)
-TOP = tuple(t6.NODE_INDEX[f"{x}2^2"] for x in t6.LETTERS)
 #: The strut that carries each unit's IMU, at its midpoint (``docs/robot.md``, "IMU").
 IMU_STRUT = "A1"
-BOTTOM = tuple(t6.NODE_INDEX[f"{x}1^1"] for x in t6.LETTERS)
 
 
 @dataclasses.dataclass(frozen=True)

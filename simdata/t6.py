@@ -50,6 +50,15 @@ def _idx(letter: str, sub: int, sup: int) -> int:
     return NODE_INDEX[node_name(letter, sub, sup)]
 
 
+WAIST_NAMES: tuple[str, ...] = ("A1^2", "B1^2", "C1^2", "A2^1", "B2^1", "C2^1")
+"""The six waist nodes: farthest from the unit's axis, the ones that touch the wall when gripping."""
+WAIST: tuple[int, ...] = tuple(NODE_INDEX[n] for n in WAIST_NAMES)
+TOP: tuple[int, ...] = tuple(NODE_INDEX[f"{x}2^2"] for x in LETTERS)
+"""Indices of the top triangle (shared with the next unit's bottom triangle)."""
+BOTTOM: tuple[int, ...] = tuple(NODE_INDEX[f"{x}1^1"] for x in LETTERS)
+"""Indices of the bottom triangle."""
+
+
 STRUTS: np.ndarray = np.array(
     [[_idx(x, i, 1), _idx(x, i, 2)] for i in (1, 2) for x in LETTERS], dtype=np.int64
 )

@@ -5,8 +5,8 @@ client): console errors and uncaught exceptions are collected from ``Runtime``/`
 test waits until the page sets ``window.__reportReady``, and it screenshots the 3-D view's
 ``<div>``.  WebGL runs on SwiftShader (``--use-gl=angle --use-angle=swiftshader
 --enable-unsafe-swiftshader``; ``--disable-gpu`` alone would leave plotly's 3-D scene blank).
-Without ``websockets`` the test falls back to ``--screenshot`` plus ``--enable-logging=stderr``
-log parsing.  Skipped only if Chromium is absent.
+Without ``websockets`` (declared in the ``dev`` extra) or Chromium the test fails loudly; it never
+tests less than the WebGL view.
 """
 
 from __future__ import annotations
@@ -204,29 +204,14 @@ def _load_with_cdp(path: pathlib.Path) -> dict:
             _stop(proc)
 
 
-def _load_with_cli(path: pathlib.Path) -> dict:
-    """Fallback without a websocket client: --screenshot of the 3-D view plus console-log parsing."""
-    with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as tmp:
-        png = pathlib.Path(tmp) / "shot.png"
-        res = subprocess.run([CHROMIUM, *FLAGS, f"--user-data-dir={tmp}/profile", "--enable-logging=stderr", "--v=0",
-                              "--virtual-time-budget=20000", f"--screenshot={png}", path.resolve().as_uri()],
-                             capture_output=True, text=True, timeout=120)
-        errors = [ln for ln in res.stderr.splitlines()
-                  if "Uncaught" in ln or ("CONSOLE" in ln and "ERROR" in ln) or ":ERROR:CONSOLE" in ln]
-        return dict(ready=png.exists(), info={"webgl": True, "text": ""}, png=png.read_bytes() if png.exists() else b"",
-                    errors=errors)
-
-
 def test_report_renders_in_headless_chromium(report_path):
     from PIL import Image
 
     try:
-        import websockets  # noqa: F401
-    except ImportError:  # fallback: a page whose first figure (top of the window) is the 3-D view
-        run = {k: v for k, v in _runs()[0].items() if k in ("name", "recon", "truth", "points")}
-        result = _load_with_cli(report.write_report(report_path.parent / "cli", [run], title="3-D only"))
-    else:
-        result = _load_with_cdp(report_path)
+        import websockets  # noqa: F401  (declared in the dev extra: the DevTools client)
+    except ImportError:
+        pytest.fail("the report's browser test needs websockets (pip install -e '.[dev]'); not testing less")
+    result = _load_with_cdp(report_path)
     assert result["ready"], "the page never set window.__reportReady (a figure failed to draw)"
     assert result["errors"] == [], result["errors"]
     info = result["info"]
