@@ -437,8 +437,10 @@ class Robot:
         self.valves = np.zeros((config.n_units, 2))
         self.pressure = np.zeros((config.n_units, 2))
         self._substeps = max(1, int(round(config.control_dt / model.opt.timestep)))
-        self._imu_adr = np.concatenate([self.idx.gyro_adr, self.idx.accel_adr], axis=1).ravel()
-        self._imu_sum = np.zeros(len(self._imu_adr))
+        adr = np.concatenate([self.idx.gyro_adr, self.idx.accel_adr], axis=1).ravel()
+        contiguous = np.array_equal(adr, np.arange(adr[0], adr[0] + len(adr)))
+        self._imu_adr = slice(int(adr[0]), int(adr[0]) + len(adr)) if contiguous else adr
+        self._imu_sum = np.zeros(len(adr))
         self._imu_n = 0
         self._thr_t = self.idx.thread_tendons.ravel()
         self._mus_t, self._mus_a = self.idx.muscle_tendons.ravel(), self.idx.muscle_actuators.ravel()
@@ -453,18 +455,20 @@ class Robot:
         self._spin0 = self._spin_angle()
 
     def _spin_angle(self) -> np.ndarray:
-        """Each strut's spin: angle of its body x about its axis from the unit's outward radial, (6n,) rad."""
+        """Each strut's spin: angle of its body x about its axis from the unit's outward radial, (6n,) rad.
+
+        With r the strut's offset from its unit's centre, sin = (r x bx) . axis = -r . by (the
+        body frame is right-handed, z the axis) and cos = r . bx; r's axial part drops out of both.
+        """
         d = self.data
         xm = d.xmat[self._bodies].reshape(-1, 3, 3)
-        axis, bx = xm[:, :, 2], xm[:, :, 0]
-        centre = np.repeat(d.xpos[self.idx.strut_bodies].mean(axis=1), 6, axis=0)
-        r = d.xpos[self._bodies] - centre
-        r -= np.sum(r * axis, axis=1, keepdims=True) * axis
-        return np.arctan2(np.sum(np.cross(r, bx) * axis, axis=1), np.sum(r * bx, axis=1))
+        p = d.xpos[self._bodies].reshape(self.config.n_units, 6, 3)
+        r = (p - p.mean(axis=1, keepdims=True)).reshape(-1, 3)
+        return np.arctan2(-np.einsum("ij,ij->i", r, xm[:, :, 1]), np.einsum("ij,ij->i", r, xm[:, :, 0]))
 
     def _hold_spin(self) -> None:
         """Torsional spring on each strut's spin dof toward its rest angle (held over a control period)."""
-        err = np.angle(np.exp(1j * (self._spin_angle() - self._spin0)))
+        err = np.remainder(self._spin_angle() - self._spin0 + np.pi, 2.0 * np.pi) - np.pi
         self.data.qfrc_applied[self._spin_dof] = -self.config.spin_stiffness * err
 
     def set_valves(self, valves) -> None:
