@@ -40,6 +40,8 @@ WAIST, TOP, BOTTOM = t6.WAIST, t6.TOP, t6.BOTTOM  # node sets live in t6
 #: Six anti-slip bumpers per unit (all waist nodes), as for the vertical pipe (Sec. IV-B.3).
 VERTICAL_BUMPERS = t6.WAIST_NAMES
 MAX_MUSCLE_FORCE = 100.0  # N; only a clamp (Eq. 10 at 0.5 MPa is < 10 N over the working range)
+#: Control periods between updates of the strut spin hold (20 ms: 4 periods of 5 ms).
+SPIN_EVERY = 4
 #: The strut that carries each unit's IMU, at its midpoint (``docs/robot.md``, "IMU").
 IMU_STRUT = "A1"
 
@@ -76,8 +78,8 @@ class RobotConfig:
         null mode) and wall friction on the offset bumpers spun struts at 27-120 rad/s; on the
         robot the threads leave the tip component through off-axis holes and hold it.  0.02 N m/rad
         turns a bumper ~15 deg under the ~5 mN m its friction exerts; the armature keeps the
-        spin's natural frequency (31 rad/s) well below the 5 ms control period at which the
-        torque is updated (``docs/robot.md``, "Strut spin").
+        spin's natural frequency (14 rad/s) well below the rate at which the torque is updated
+        (every :data:`SPIN_EVERY` control periods, 20 ms) (``docs/robot.md``, "Strut spin").
     pressure_tau : float
         First-order time constant from valve to muscle pressure, s.
     supply_pressure : float
@@ -109,7 +111,7 @@ class RobotConfig:
     thread_damping: float = 0.8
     spin_stiffness: float = 0.02
     spin_damping: float = 0.005
-    spin_armature: float = 2e-5
+    spin_armature: float = 1e-4
     muscle_damping: float = 0.2
     pressure_tau: float = 0.45
     supply_pressure: float = SUPPLY.pressure
@@ -453,6 +455,9 @@ class Robot:
         model.dof_damping[self._spin_dof] = config.spin_damping
         model.dof_armature[self._spin_dof] = config.spin_armature
         self._spin0 = self._spin_angle()
+        self._spin_count = 0
+        a = self._mus_a
+        self._mus_slice = slice(int(a[0]), int(a[0]) + len(a)) if np.array_equal(a, np.arange(a[0], a[0] + len(a))) else a
 
     def _spin_angle(self) -> np.ndarray:
         """Each strut's spin: angle of its body x about its axis from the unit's outward radial, (6n,) rad.
@@ -543,7 +548,9 @@ class Robot:
             gap = self.pressure - target
             # mean of the exponential over the period, then its end value
             self._set_muscle_gains(target + gap * (tau / dt) * (1.0 - decay))
-            self._hold_spin()
+            if self._spin_count % SPIN_EVERY == 0:
+                self._hold_spin()
+            self._spin_count += 1
             self.pressure = target + gap * decay
             mujoco.mj_step(m, d, nstep=k)
             self._imu_sum += d.sensordata[self._imu_adr]  # the IMU's internal samples, one per period
@@ -595,10 +602,12 @@ class Robot:
             mean[i] = target[i] + gap * (tau / dt) * (1.0 - decay)
             p = target[i] + gap * decay
         rows = self._gain_rows(mean)
-        prm, act = m.actuator_gainprm, self._mus_a
+        prm, act = m.actuator_gainprm, self._mus_slice
         for i in range(len(v)):
             prm[act, :2] = rows[i]
-            self._hold_spin()
+            if self._spin_count % SPIN_EVERY == 0:
+                self._hold_spin()
+            self._spin_count += 1
             mujoco.mj_step(m, d, nstep=k)
             self._imu_sum += d.sensordata[self._imu_adr]
             self._imu_n += 1
