@@ -1,4 +1,4 @@
-"""Reconstruction and trajectory metrics for mapping by touch (definitions: ``shared/notes/metrics.md``).
+"""Reconstruction and trajectory metrics for mapping by touch (definitions: ``docs/mapping.md``).
 
 Every metric is one function whose docstring is its definition.  Distances are in metres (SI);
 reports convert to millimetres.  Nothing here draws global randomness: surface sampling takes an

@@ -17,7 +17,7 @@ Poisson (:func:`poisson_surface`)
     open3d screened Poisson on the points with normals pointing into the passage (toward the
     body axis), then the vertices of lowest density (``trim_quantile``, default the lowest 10 %)
     are removed and, optionally, vertices farther than ``max_distance`` from every input point.
-    Reference (``shared/notes/metrics.md``): depth 8 gave F@10mm ~0.8 on sparse gripping contacts.
+    Reference (``docs/mapping.md``, metrics): depth 8 gave F@10mm ~0.8 on sparse gripping contacts.
 
 Export: :func:`export_mesh` (PLY/GLB/OBJ/STL by extension), :func:`export_points` (PLY).
 """

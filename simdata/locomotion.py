@@ -20,7 +20,10 @@ Measures, per run (all from the robot's centroid projected on the world's centre
 * ``stalled``: ``|speed| < STALL_SPEED``; ``slipped``: it slid back more than ``SLIP_DISTANCE``
   from its furthest point at some time; ``fell``: it slid back more than ``FALL_DISTANCE``;
 * ``grip_fraction``: the share of (sample, commanded-gripping unit) pairs in which that unit
-  actually pressed opposite walls (``Simulation.gripping_units``); ``lost_contact`` below 0.2.
+  actually pressed opposite walls (the recorder's ``contact_truth/bilateral``: two contacts above
+  0.05 N with opposed normals); ``lost_contact`` below 0.2.
+
+Every run is one episode of the suite's recorder (``simdata.record.record``) at 10 Hz.
 """
 
 from __future__ import annotations
@@ -38,7 +41,8 @@ import numpy as np
 from . import worlds
 from .gait import TravellingWave
 from .robot import VERTICAL_BUMPERS, RobotConfig
-from .sim import Simulation, SimulationDiverged
+from .record import record
+from .sim import SimulationDiverged
 
 log = logging.getLogger(__name__)
 
@@ -133,46 +137,46 @@ def run_one(run: Run, video_path: Path | None = None, seed: int = 0) -> dict:
         robot_kw["bumper_nodes"] = tuple(robot_kw["bumper_nodes"])
     config = RobotConfig(**robot_kw)
     gait = TravellingWave(config.n_units, run.period, run.delay, reverse=True)  # wave to the rear: robot forward
-    record = {"scenario": run.scenario, "name": run.name, "world": run.world, "world_seed": seed,
-              "parameters": {"world": run.world_params, "period_s": run.period, "delay_s": run.delay,
-                             "robot": run.robot, "duration_s": run.duration}}
+    record_ = {"scenario": run.scenario, "name": run.name, "world": run.world, "world_seed": seed,
+               "parameters": {"world": run.world_params, "period_s": run.period, "delay_s": run.delay,
+                              "robot": run.robot, "duration_s": run.duration}}
     t_wall = time.perf_counter()
-    try:
-        sim = Simulation(world, gait, config, start_s=run.start_s)
-        writer = None
-        if video_path is not None:
+    writer = [None]
+    frame_every = max(1, int(round(0.5 / SAMPLE_DT)))  # a video frame per 0.5 s simulated
+
+    def on_frame(sim, i):
+        if video_path is not None and writer[0] is None:
             from .render import VideoWriter, camera_for
 
-            writer = VideoWriter(sim.model, video_path, **camera_for(sim._start.heading))
-        t, p, grip = [0.0], [0.0], []
-        frame_every = max(1, int(round(0.5 / SAMPLE_DT)))  # a frame per 0.5 s simulated
-        i = 0
-        while sim.time < run.duration - 1e-9:
-            sim.advance(SAMPLE_DT)
-            i += 1
-            t.append(sim.time)
-            p.append(sim.progress() - sim.start_progress)
-            commanded = sim.robot.valves[:, 0] > 0.5
-            if commanded.any():
-                grip.append(sim.gripping_units()[commanded].mean())
-            if writer is not None and i % frame_every == 0:
-                writer.frame(sim.data, sim.centroid())
-            if run.goal_s is not None and sim.progress() >= run.goal_s:
-                break
-        if writer is not None:
-            writer.close()
+            writer[0] = VideoWriter(sim.model, video_path, **camera_for(sim._start.heading))
+        if writer[0] is not None and i and i % frame_every == 0:
+            writer[0].frame(sim.data, sim.centroid())
+
+    stop = None if run.goal_s is None else (lambda sim: sim.progress() >= run.goal_s)
+    try:
+        ep = record(world, gait, config, duration=run.duration + 0.9 * SAMPLE_DT, rate=1.0 / SAMPLE_DT,
+                    sensor="clean", start_s=run.start_s, stop=stop, on_frame=on_frame)
     except SimulationDiverged as exc:
         log.error("%s: %s", run.name, exc)
-        record.update({"error": str(exc), "speed_mm_s": None, "distance_mm": None, "stalled": None,
-                       "slipped": None, "fell": None})
-        return record
+        record_.update({"error": str(exc), "speed_mm_s": None, "distance_mm": None, "stalled": None,
+                        "slipped": None, "fell": None})
+        return record_
+    finally:
+        if writer[0] is not None:
+            writer[0].close()
+    sim, a = ep.sim, ep.arrays
+    t = a["time"]
+    centroid = a["nodes/world"].astype(np.float64).reshape(len(t), -1, 3).mean(axis=1)
+    p = world.nearest_centerline(centroid).s - sim.start_progress
+    commanded = a["valves"][:, :, 0] > 0.5
+    grip = a["contact_truth/bilateral"].astype(bool)[commanded]
     t, p = np.array(t), np.array(p)
     warm = min(gait.cycle, 0.5 * t[-1])
     i0 = int(np.searchsorted(t, warm))
     speed = (p[-1] - p[i0]) / max(t[-1] - t[i0], 1e-9)
     backslide = float(np.max(np.maximum.accumulate(p) - p))
-    grip_fraction = float(np.mean(grip)) if grip else 0.0
-    record.update({
+    grip_fraction = float(np.mean(grip)) if grip.size else 0.0
+    record_.update({
         "speed_mm_s": 1000 * speed,
         "speed_overall_mm_s": 1000 * p[-1] / max(t[-1], 1e-9),
         "distance_mm": 1000 * float(p[-1]),
@@ -187,9 +191,9 @@ def run_one(run: Run, video_path: Path | None = None, seed: int = 0) -> dict:
         "trajectory": {"t_s": np.round(t, 3).tolist(), "progress_mm": np.round(1000 * p, 2).tolist()},
     })
     if run.goal_s is not None:
-        record["goal_s_m"] = run.goal_s
-        record["passed"] = bool(sim.progress() >= run.goal_s)
-    return record
+        record_["goal_s_m"] = run.goal_s
+        record_["passed"] = bool(sim.progress() >= run.goal_s)
+    return record_
 
 
 def findings(records: list[dict]) -> dict:

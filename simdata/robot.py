@@ -359,7 +359,7 @@ def _add_strut_stops(spec: mujoco.MjSpec, nodes: np.ndarray, geometry: UnitGeome
 
 
 def configure_options(spec: mujoco.MjSpec, config: RobotConfig) -> None:
-    """Integrator and solver settings measured to work for this robot (shared/notes/mujoco.md)."""
+    """Integrator and solver settings measured to work for this robot (``docs/robot.md``)."""
     spec.option.timestep = config.timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC

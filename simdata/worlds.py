@@ -7,7 +7,7 @@ frames, and the local radius (half-spacing between walls, or mean tube radius) u
 Everything is in SI units (metres).  Random worlds take an integer ``seed`` and draw from
 ``numpy.random.default_rng(seed)`` only, so the same seed always gives identical arrays.
 
-Collision geometry follows ``shared/notes/mujoco.md``: MuJoCo meshes collide as their convex hulls,
+Collision geometry (``docs/robot.md``): MuJoCo meshes collide as their convex hulls,
 so a tube wall is decomposed into one thin convex prism per surface quad, extruded
 :data:`TILE_THICKNESS` (20 mm) *outward* from the passage.  The inner face of each prism is the
 quad itself and the truth mesh triangulates every quad along the diagonal that lies on the prism's

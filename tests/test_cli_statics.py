@@ -1,4 +1,4 @@
-"""`simdata statics` end to end: the real console script, real files, the paper's shared check."""
+"""`simdata statics` end to end: the real console script, real files, the paper's Fig. 12 targets."""
 
 import json
 import shutil
@@ -8,7 +8,6 @@ from pathlib import Path
 
 import pytest
 
-from conftest import SHARED
 
 SIMDATA = shutil.which("simdata") or str(Path(sys.executable).with_name("simdata"))
 
@@ -39,13 +38,16 @@ def test_writes_valid_json_and_plots(study):
     assert "calibrated pattern 1" in res.stdout
 
 
-def test_paper_targets_shared_check(study):
+def test_paper_targets(study):
+    """Fig. 12 at 0.4 MPa and a 50 mm natural length, +-0.05 (the paper's measured deformations)."""
     out, _ = study
-    check = SHARED / "checks" / "statics_targets.py"
-    if not check.exists():
-        pytest.skip("shared checks not present")
-    res = subprocess.run([sys.executable, str(check), str(out / "statics.json")], capture_output=True, text=True)
-    assert res.returncode == 0, res.stdout
+    j = json.loads((out / "statics.json").read_text())
+    for pattern, (axial, radial) in {1: (0.60, 1.25), 2: (1.25, 0.80)}.items():
+        row = [r for r in j["pressure_sweep"] if r["pattern"] == pattern and r.get("model") == "calibrated"
+               and abs(r["pressure_mpa"] - 0.4) < 1e-6][-1]
+        assert abs(row["axial_ratio"] - axial) <= 0.05 and abs(row["radial_ratio"] - radial) <= 0.05, row
+    rest = j["rest_thread_lengths_mm"]
+    assert len(rest) == 24 and max(abs(x - 79.60) for x in rest) <= 0.1  # L sqrt(6) / 4
 
 
 def test_bad_materials_fail_with_one_line(tmp_path):
