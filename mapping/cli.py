@@ -21,9 +21,10 @@ def _explore(args) -> int:
 
     from .explore import ExploreConfig, ExploreError, explore
 
+    from simdata.config import values_from_args
+
     try:
-        config = ExploreConfig(world=args.world, seed=args.seed, length=args.length, travel=args.travel,
-                               max_time=args.max_time, mode=args.mode, model=args.model, video=not args.no_video)
+        config = ExploreConfig(**values_from_args(ExploreConfig, args))
         if config.mode == "estimated" or config.model is not None:
             from .explore import load_recognizer
 
@@ -79,9 +80,10 @@ def _benchmark(args) -> int:
     from .benchmark import BenchmarkConfig, benchmark
     from .explore import ExploreError
 
+    from simdata.config import values_from_args
+
     try:
-        config = BenchmarkConfig(worlds=args.worlds, seeds=args.seeds, length=args.length, max_time=args.max_time,
-                                 travel=args.travel, mode=args.mode, model=args.model, video=args.video)
+        config = BenchmarkConfig(**values_from_args(BenchmarkConfig, args))
     except (ExploreError, ValueError) as exc:
         print(f"mapping benchmark: error: {exc}", file=sys.stderr)
         return 2
@@ -118,16 +120,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mapping", description="Mapping by touch with the soft tensegrity robot.")
     parser.add_argument("-v", "--verbose", action="store_true")
     sub = parser.add_subparsers(dest="command", required=True)
+    from simdata.config import add_arguments
+
+    from .explore import EXPLORE_HELP, ExploreConfig
+
     p = sub.add_parser("explore", help="crawl into a world and map it by touch")
-    p.add_argument("--world", default="cave", help="cave, pipe, channel, bend or vertical")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--length", type=float, default=3.0, help="centre-line length of the world, m")
-    p.add_argument("--travel", type=float, help="stop after this much travel, m (default length - 1)")
-    p.add_argument("--max-time", type=float, default=500.0, help="simulated time limit, s")
-    p.add_argument("--model", help="recogniser run or model folder (default: the shipped model)")
-    p.add_argument("--mode", default="estimated", help="estimated or oracle")
+    add_arguments(p, ExploreConfig, help=EXPLORE_HELP)  # flags and defaults from the dataclass
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--no-video", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_explore)
     p = sub.add_parser("run", help="map recorded episodes of a dataset (no simulation)")
@@ -139,17 +138,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_run)
     p = sub.add_parser("benchmark", help="explorations over worlds and seeds, aggregated (mean, sd, median, worst)")
-    p.add_argument("--worlds", default="cave,pipe")
-    p.add_argument("--seeds", default="0-4", help="e.g. 0-4 or 0,3,7")
+    from .benchmark import BenchmarkConfig
+
+    add_arguments(p, BenchmarkConfig, help={"worlds": "comma-separated world names", "seeds": "e.g. 0-4 or 0,3,7",
+                                           **EXPLORE_HELP})
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--backend", default="local", help="local or ray")
-    p.add_argument("--length", type=float, default=3.0)
-    p.add_argument("--max-time", type=float, default=500.0)
-    p.add_argument("--travel", type=float)
-    p.add_argument("--mode", default="estimated")
-    p.add_argument("--model")
-    p.add_argument("--video", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_benchmark)
     p = sub.add_parser("report", help="compare several explore runs in one page")

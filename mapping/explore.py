@@ -37,7 +37,10 @@ EXPLORE_WORLDS = ("cave", "pipe", "channel", "bend", "vertical")
 MODES = ("estimated", "oracle")
 
 
-class ExploreError(ValueError):
+from simdata.config import ConfigError  # noqa: E402
+
+
+class ExploreError(ConfigError):
     """Bad arguments to an exploration run (raised before any simulation)."""
 
 
@@ -97,9 +100,22 @@ class ExploreConfig:
         if self.model is not None and not Path(self.model).exists():
             raise ExploreError(f"{self.model}: model not found")
 
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
     @property
     def target_travel(self) -> float:
         return self.travel if self.travel is not None else max(0.1, self.length - 1.0)
+
+
+EXPLORE_HELP = {
+    "world": "cave, pipe, channel, bend or vertical", "length": "centre-line length of the world, m",
+    "travel": "stop after this much travel, m (default length - 1)", "max_time": "simulated time limit, s",
+    "mode": "estimated or oracle", "model": "recogniser run or model folder (default: the shipped model)",
+    "period": "gait ΔT, s", "delay": "gait Δt, s", "rate": "sensor rate, Hz", "sensor": "clean, default or harsh",
+    "video": "write explore.mp4",
+}
+"""Help text of the ``mapping explore`` flags (the flags themselves come from :class:`ExploreConfig`)."""
 
 
 def _world(config: ExploreConfig):
@@ -115,15 +131,10 @@ def _world(config: ExploreConfig):
 
 
 def load_recognizer(model: str | None):
-    """The streaming recogniser of a run or model directory, or of the shipped default model."""
+    """The streaming recogniser and its metadata for a run or model directory (``None``: the shipped model)."""
     import recog
 
-    if model is None:
-        net, meta = recog.load_model(recog.DEFAULT_MODEL_DIR)
-    else:
-        p = Path(model)
-        p = p / "model" if (p / "model" / "model.json").exists() else p
-        net, meta = recog.load_model(p)
+    net, meta = recog.load_model_dir(model)
     return recog.ShapeRecognizer(net, n_units=5), meta
 
 
@@ -246,8 +257,11 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
     Writes ``metrics.json``, meshes, MP4 and ``report.html`` into ``out``; the same bytes as
     ``mapping run --data out/episode`` gives.
     """
+    from simdata.io import write_json_atomic
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "config.json", config.to_dict())
     recognizer = None if config.mode == "oracle" and config.model is None else load_recognizer(config.model)
     world = _world(config)
     t0 = time.perf_counter()
@@ -275,6 +289,11 @@ def run(data, out, episodes=None, mode: str = "estimated", model: str | None = N
         ds.path(k)  # unknown indices fail before any work
     recognizer = None if mode == "oracle" and model is None else load_recognizer(model)
     out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    from simdata.io import write_json_atomic
+
+    write_json_atomic(out / "run_config.json", {"data": str(Path(data).resolve()), "episodes": indices, "mode": mode,
+                                                "model": None if model is None else str(model)})
     results = []
     for k in indices:
         target = out if len(indices) == 1 else out / f"episode_{k:06d}"

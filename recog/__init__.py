@@ -28,6 +28,22 @@ DEFAULT_MODEL_DIR = _pathlib.Path(__file__).resolve().parent / "default_model"
 """Directory of the shipped default model (``model.safetensors`` + ``model.json``)."""
 
 
+def resolve_model_dir(path=None) -> _pathlib.Path:
+    """The model directory a user means: ``path`` itself (holding ``model.json``), ``path/model``
+    (a training run), or the shipped :data:`DEFAULT_MODEL_DIR` for ``None``."""
+    if path is None:
+        return DEFAULT_MODEL_DIR
+    p = _pathlib.Path(path)
+    if (p / "model.json").is_file() or not (p / "model").is_dir():
+        return p
+    return p / "model"
+
+
+def load_model_dir(path=None) -> tuple[ShapeModel, dict]:
+    """:func:`load_model` of :func:`resolve_model_dir` ``(path)``: ``(model, meta)``; ModelError if unusable."""
+    return load_model(resolve_model_dir(path))
+
+
 def load_default() -> ShapeModel:
     """The shipped default shape model (a trained :class:`ShapeLSTM`), in eval mode, on the CPU.
 
@@ -48,5 +64,5 @@ def load_default() -> ShapeModel:
 __all__ = [
     "DEFAULT_MODEL_DIR", "FORMAT_NAME", "FORMAT_VERSION", "GeometricBaseline", "MLPBaseline", "MLPRecognizer",
     "ModelConfig", "ModelError", "Normalizer", "ShapeLSTM", "ShapeModel", "ShapeRecognizer", "length_jacobian",
-    "load_default", "load_model", "save_model",
+    "load_default", "load_model", "load_model_dir", "resolve_model_dir", "save_model",
 ]

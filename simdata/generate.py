@@ -47,8 +47,7 @@ START_CANDIDATES = 24
 """Random starts drawn per episode; the simulator keeps the first where the robot fits (logged)."""
 
 
-class ConfigError(ValueError):
-    """A generation config that cannot be used (raised before any work starts)."""
+from .config import ConfigError, from_file as _from_file  # noqa: E402  (the one config error type)
 
 
 def _range(name: str, value, lo: float, hi: float) -> tuple[float, float]:
@@ -161,34 +160,7 @@ class GenerateConfig:
     @classmethod
     def from_file(cls, path, **overrides) -> "GenerateConfig":
         """Load YAML, JSON or TOML; keys are the attribute names; ``overrides`` (not None) win."""
-        path = Path(path)
-        if not path.is_file():
-            raise ConfigError(f"{path}: config file not found")
-        text = path.read_text()
-        try:
-            if path.suffix in (".yaml", ".yml"):
-                import yaml
-
-                doc = yaml.safe_load(text) or {}
-            elif path.suffix == ".toml":
-                import tomllib
-
-                doc = tomllib.loads(text)
-            else:
-                doc = json.loads(text)
-        except Exception as exc:  # noqa: BLE001 -- any parser error becomes one clear line
-            raise ConfigError(f"{path}: cannot parse config ({type(exc).__name__}: {exc})".splitlines()[0]) from None
-        if not isinstance(doc, dict):
-            raise ConfigError(f"{path}: config must be a mapping of option names to values")
-        fields = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(doc) - fields)
-        if unknown:
-            raise ConfigError(f"{path}: unknown option(s) {', '.join(unknown)}; known: {', '.join(sorted(fields))}")
-        doc.update({k: v for k, v in overrides.items() if v is not None})
-        try:
-            return cls(**doc)
-        except TypeError as exc:
-            raise ConfigError(f"{path}: {exc}") from None
+        return _from_file(cls, path, **overrides)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -31,8 +31,8 @@ RUNTIME_FIELDS = ("data", "device", "num_workers", "threads", "time_limit_s")
 ``time_limit_s`` changes only when the run stops)."""
 
 
-class ConfigError(ValueError):
-    """A training config that cannot be used; one line naming the file and/or field."""
+from simdata.config import ConfigError, read_config_file  # noqa: E402,F401  (one config error type)
+
 
 
 def _is_int(v) -> bool:
@@ -258,27 +258,7 @@ class TrainConfig:
         ConfigError
             Missing file, parse error, unknown option or invalid value (one line).
         """
-        path = pathlib.Path(path)
-        if not path.is_file():
-            raise ConfigError(f"{path}: config file not found")
-        text = path.read_text(encoding="utf-8")
-        try:
-            if path.suffix in (".yaml", ".yml"):
-                import yaml
-
-                doc = yaml.safe_load(text)
-                doc = {} if doc is None else doc
-            elif path.suffix == ".toml":
-                import tomllib
-
-                doc = tomllib.loads(text)
-            else:
-                doc = json.loads(text)
-        except Exception as exc:  # noqa: BLE001 -- any parser error becomes one clear line
-            msg = " ".join(str(exc).split())
-            raise ConfigError(f"{path}: cannot parse config ({type(exc).__name__}: {msg})") from None
-        if not isinstance(doc, dict):
-            raise ConfigError(f"{path}: config must be a mapping of option names to values")
+        doc = read_config_file(path)
         return cls.from_dict(merge(doc, overrides), where=str(path))
 
     def replace(self, **changes) -> TrainConfig:

@@ -41,7 +41,8 @@ import numpy as np
 from simdata.io import write_text_atomic
 import torch
 
-from recog import GeometricBaseline, ModelError, ShapeModel, ShapeRecognizer, load_model
+from recog import (GeometricBaseline, ModelError, ShapeModel, ShapeRecognizer, load_model, load_model_dir,
+                   resolve_model_dir)
 from simdata import t6
 from simdata.dataset import Dataset, DatasetError
 from simdata.params import GEOMETRY
@@ -63,19 +64,6 @@ TARGETS = {"mean_mm": 1.3, "p95_mm": 4.0, "improvement": 0.30}
 
 
 # ============================================================================ models and errors
-def resolve_model_dir(path) -> pathlib.Path:
-    """A checkpoint directory: ``path`` itself (holding model.json) or ``path/model`` (a run)."""
-    p = pathlib.Path(path)
-    if (p / "model.json").is_file() or not (p / "model").is_dir():
-        return p
-    return p / "model"
-
-
-def load_recognizer(path) -> tuple[ShapeModel, dict]:
-    """:func:`recog.load_model` of a model or run directory (ModelError if unusable)."""
-    return load_model(resolve_model_dir(path))
-
-
 def predict_split(model: ShapeModel, readings: np.ndarray, split: SplitData, threads: int | None = None) -> np.ndarray:
     """Shapes of every frame, each episode from a fresh state.
 
@@ -305,10 +293,10 @@ def evaluate(model_path, data, out, *, split: str = "test", max_frames: int | No
     bad = [lv for lv in levels if lv not in LEVELS]
     if bad:
         raise ValueError(f"unknown sensor level(s) {bad}; expected {', '.join(LEVELS)}")
-    model, meta = load_recognizer(model_path)
+    model, meta = load_model_dir(model_path)
     mlp_meta = None
     if mlp_path is not None:
-        mlp, mlp_meta = load_recognizer(mlp_path)
+        mlp, mlp_meta = load_model_dir(mlp_path)
     ds = Dataset(data)
     if not ds.episodes(split):
         raise DatasetError(f"{ds.root}: no episodes in the {split!r} split")
