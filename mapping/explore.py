@@ -33,7 +33,7 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-EXPLORE_WORLDS = ("cave", "pipe", "channel", "bend", "vertical")
+from simdata.worlds import EXPLORE_WORLDS  # noqa: E402  (the worlds own their lists)
 MODES = ("estimated", "oracle")
 
 
@@ -121,12 +121,7 @@ EXPLORE_HELP = {
 def _world(config: ExploreConfig):
     from simdata import worlds
 
-    name = "channel" if config.world == "bend" else config.world
-    params = {"vertical": {"length": config.length}, "channel": {}, "cave": {"length": config.length},
-              "pipe": {"length": config.length}}[name]
-    if name == "channel":
-        arc = max(config.length - 0.75 - 0.3, 0.3)
-        params = {"spacing": 0.21, "bend_radius": 0.55, "angle_deg": min(180.0, np.degrees(arc / 0.55))}
+    name, params = worlds.preset(config.world, config.length)
     return worlds.make_world(name, seed=config.seed, **params)
 
 

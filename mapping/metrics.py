@@ -385,30 +385,10 @@ def project_to_centerline(points: np.ndarray, centerline: np.ndarray, arclength:
     -------
     CenterlineProjection
     """
-    p = np.atleast_2d(np.asarray(points, dtype=float))
-    c = np.asarray(centerline, dtype=float)
-    if len(c) < 2:
-        raise ValueError("centre-line needs at least 2 points")
-    if arclength is None:
-        arclength = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(c, axis=0), axis=1))])
-    arclength = np.asarray(arclength, dtype=float)
-    nseg = len(c) - 1
-    kk = min(k, len(c))
-    _, idx = cKDTree(c).query(p, k=kk)
-    idx = np.asarray(idx).reshape(len(p), kk)
-    cand = np.concatenate([idx - 1, idx], axis=1).clip(0, nseg - 1)
-    a = c[cand]
-    d = c[cand + 1] - a
-    dd = np.maximum(np.sum(d * d, axis=-1), 1e-300)
-    u = np.clip(np.sum((p[:, None, :] - a) * d, axis=-1) / dd, 0.0, 1.0)
-    foot = a + u[..., None] * d
-    dist = np.linalg.norm(p[:, None, :] - foot, axis=-1)
-    best = np.argmin(dist, axis=1)
-    rows = np.arange(len(p))
-    seg = cand[rows, best]
-    ub = u[rows, best]
-    s = arclength[seg] + ub * (arclength[seg + 1] - arclength[seg])
-    return CenterlineProjection(s=s, distance=dist[rows, best], foot=foot[rows, best], segment=seg)
+    from simdata.worlds import project_to_polyline
+
+    s, dist, foot, seg, _ = project_to_polyline(points, centerline, arclength, k=k)
+    return CenterlineProjection(s=s, distance=dist, foot=foot, segment=seg)
 
 
 def crop_truth(truth_mesh: trimesh.Trimesh, centerline: np.ndarray, arclength: np.ndarray, s_min: float,

@@ -162,13 +162,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_locomotion)
     p = sub.add_parser("generate", help="generate a dataset of crawling episodes in random worlds")
     p.add_argument("--out", type=Path, required=True, help="dataset folder (resumed if it exists)")
-    p.add_argument("--episodes", type=int, help="number of episodes (default 8)")
-    p.add_argument("--worlds", help="comma-separated world types, e.g. cave,pipe,channel")
-    p.add_argument("--seed", type=int, help="master seed (default 0)")
+    from .config import add_arguments
+    from .generate import GenerateConfig
+    from .sensors import SENSOR_LEVELS
+
+    add_arguments(p, GenerateConfig, include=("episodes", "worlds", "seed", "duration", "rate", "sensor"), unset=True,
+                  help={"episodes": "number of episodes", "worlds": "comma-separated world types", "seed": "master seed",
+                        "duration": "recorded seconds per episode", "rate": "sensor rate, Hz",
+                        "sensor": f"sensor model level: {', '.join(SENSOR_LEVELS)}"})
     p.add_argument("--workers", type=int, default=1, help="parallel workers")
-    p.add_argument("--duration", type=float, help="recorded seconds per episode (default 20)")
-    p.add_argument("--rate", type=float, help="sensor rate, Hz (default 50)")
-    p.add_argument("--sensor", choices=["clean", "default", "harsh"], help="sensor model level")
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--config", type=Path, help="YAML/JSON/TOML file with GenerateConfig options")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

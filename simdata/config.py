@@ -77,27 +77,34 @@ def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def add_arguments(parser: argparse.ArgumentParser, cls, exclude: tuple = (), help: dict | None = None) -> None:
-    """Add one flag per field of dataclass ``cls`` (defaults shown from the dataclass)."""
+def add_arguments(parser: argparse.ArgumentParser, cls, exclude: tuple = (), help: dict | None = None,
+                  include: tuple | None = None, unset: bool = False) -> None:
+    """Add one flag per field of dataclass ``cls`` (defaults shown from the dataclass).
+
+    ``include`` limits the fields; ``unset`` leaves every flag at None when not given (so a
+    config file can supply the value) while the help still shows the dataclass default.
+    """
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
-        if f.name in exclude:
+        if f.name in exclude or (include is not None and f.name not in include):
             continue
         text = (help or {}).get(f.name, "")
         default = f.default
         kind = hints.get(f.name)
         if kind is bool or isinstance(default, bool):
+            extra = {"default": None} if unset else {}
             if default:
-                parser.add_argument(_flag("no_" + f.name), dest=f.name, action="store_false", help=text)
+                parser.add_argument(_flag("no_" + f.name), dest=f.name, action="store_false", help=text, **extra)
             else:
-                parser.add_argument(_flag(f.name), dest=f.name, action="store_true", help=text)
+                parser.add_argument(_flag(f.name), dest=f.name, action="store_true", help=text, **extra)
             continue
         base = type(default) if default is not None and not isinstance(default, tuple) else None
         if base is None:  # Optional[...] or a tuple: take the first concrete type
             args = [a for a in typing.get_args(kind) if a is not type(None)]
             base = args[0] if args and args[0] in (int, float, str) else str
-        parser.add_argument(_flag(f.name), dest=f.name, type=base, default=default,
-                            help=f"{text} (default {default})".strip())
+        shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
+        parser.add_argument(_flag(f.name), dest=f.name, type=base, default=None if unset else default,
+                            help=f"{text} (default {shown})".strip())
 
 
 def values_from_args(cls, args: argparse.Namespace) -> dict[str, Any]:

@@ -38,7 +38,7 @@ from .sim import SimulationDiverged
 log = logging.getLogger(__name__)
 
 GENERATOR_NAME = "simdata.generate"
-DATA_WORLDS = ("cave", "pipe", "channel", "walls", "vertical")
+DATA_WORLDS = worlds.DATA_WORLDS
 
 
 START_MARGIN = 0.9
@@ -192,17 +192,7 @@ def draw_episode(config: GenerateConfig, index: int, attempt: int = 0) -> Episod
     u = lambda r: float(rng.uniform(*r))  # noqa: E731
     world = str(config.worlds[int(rng.integers(len(config.worlds)))])
     world_seed = int(rng.integers(2**31 - 1))
-    params: dict = {}
-    if world in ("cave", "pipe"):
-        params["length"] = config.world_length
-    elif world == "walls":
-        params["spacing"] = round(u((0.15, 0.21)), 4)
-        params["length"] = config.world_length
-    if world == "channel":
-        params.update(spacing=round(u((0.17, 0.21)), 4), bend_radius=round(u((0.45, 0.9)), 3),
-                      angle_deg=round(u((30.0, 120.0)), 1), turn=str(rng.choice(["left", "right"])))
-    elif world == "vertical":
-        params.update(diameter=round(u((0.18, 0.21)), 4), length=min(config.world_length, 1.5))
+    params = worlds.sample_params(world, rng, length=config.world_length)
     period = u(config.period)
     delay = min(u(config.delay), 0.8 * period)
     six = bool(rng.random() < config.six_bumpers) or world == "vertical"

@@ -41,6 +41,9 @@ world_from_dict(d) -> World
     Rebuild a world from :meth:`World.to_dict` output.
 default_params(name) -> dict
     The default parameters of a registered world.
+sample_params(name, rng, length) -> dict; preset(name, length) -> (factory name, params)
+    Randomised dataset parameters and exploration presets of each world (``DATA_WORLDS``,
+    ``EXPLORE_WORLDS``): a new world type is added here, in one module.
 wall_geom_ids(model, prefix=WALL_PREFIX) -> (k,) int
     Ids of the compiled geoms whose names start with ``prefix``.
 make_walls, make_channel, make_bend, make_vertical, make_pipe, make_cave
@@ -156,6 +159,61 @@ def _check_seed(seed: Any) -> int:
 def _n_segments(length: float, ds: float) -> int:
     """Number of equal centre-line segments of about ``ds`` over ``length``."""
     return max(1, int(round(length / ds)))
+
+
+def project_to_polyline(points: np.ndarray, polyline: np.ndarray, arclength: np.ndarray | None = None, k: int = 8,
+                        tree: cKDTree | None = None):
+    """Nearest point of a polyline for each query point: the suite's one centre-line projection.
+
+    Candidates are the segments adjacent to the ``k`` nearest vertices (exact unless the polyline
+    folds back within a few vertex spacings of the point).
+
+    Parameters
+    ----------
+    points : (m, 3) float
+    polyline : (n, 3) float
+        Vertices, n >= 2.
+    arclength : (n,) float, optional
+        Arc length of the vertices (default: cumulative chord length from 0).
+    k : int
+    tree : scipy.spatial.cKDTree, optional
+        A tree over ``polyline`` to reuse.
+
+    Returns
+    -------
+    s : (m,) float
+        Arc length of the foot, clamped to the polyline.
+    distance : (m,) float
+    foot : (m, 3) float
+    segment : (m,) int
+        Index i of the segment i -> i + 1 holding the foot.
+    u : (m,) float
+        Unclamped position along that segment (< 0 or > 1 beyond the polyline's ends).
+    """
+    p = np.atleast_2d(np.asarray(points, dtype=float))
+    c = np.asarray(polyline, dtype=float)
+    if len(c) < 2:
+        raise ValueError("a polyline needs at least 2 points")
+    if arclength is None:
+        arclength = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(c, axis=0), axis=1))])
+    arclength = np.asarray(arclength, dtype=float)
+    nseg = len(c) - 1
+    kk = min(k, len(c))
+    _, idx = (tree if tree is not None else cKDTree(c)).query(p, k=kk)
+    idx = np.asarray(idx).reshape(len(p), kk)
+    cand = np.concatenate([idx - 1, idx], axis=1).clip(0, nseg - 1)
+    a = c[cand]
+    d = c[cand + 1] - a
+    dd = np.maximum(np.sum(d * d, axis=-1), 1e-300)
+    u_raw = np.sum((p[:, None, :] - a) * d, axis=-1) / dd
+    u = np.clip(u_raw, 0.0, 1.0)
+    foot = a + u[..., None] * d
+    dist = np.linalg.norm(p[:, None, :] - foot, axis=-1)
+    best = np.argmin(dist, axis=1)
+    rows = np.arange(len(p))
+    seg = cand[rows, best]
+    s = arclength[seg] + u[rows, best] * (arclength[seg + 1] - arclength[seg])
+    return s, dist[rows, best], foot[rows, best], seg, u_raw[rows, best]
 
 
 def _rmf(points: np.ndarray, tangents: np.ndarray, n0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -457,35 +515,12 @@ class World:
             Arc length ``s`` (m,), local ``radius`` (m,), ``distance`` (m,) to the centre-line,
             ``foot`` (m, 3), ``segment`` (m,) int, ``inside_span`` (m,) bool.
         """
-        p = np.atleast_2d(np.asarray(points, dtype=float))
-        c = self.centerline
-        nseg = len(c) - 1
-        k = min(6, len(c))
-        _, idx = self._kdtree().query(p, k=k)
-        idx = np.asarray(idx).reshape(len(p), k)
-        cand = np.concatenate([idx - 1, idx], axis=1).clip(0, nseg - 1)  # (m, 2k) segments
-        a = c[cand]
-        d = c[cand + 1] - a
-        dd = np.sum(d * d, axis=-1)
-        u_raw = np.sum((p[:, None, :] - a) * d, axis=-1) / dd
-        u = np.clip(u_raw, 0.0, 1.0)
-        foot = a + u[..., None] * d
-        dist = np.linalg.norm(p[:, None, :] - foot, axis=-1)
-        best = np.argmin(dist, axis=1)
-        rows = np.arange(len(p))
-        seg = cand[rows, best]
-        ub = u[rows, best]
-        ur = u_raw[rows, best]
-        s = self.arclength[seg] + ub * (self.arclength[seg + 1] - self.arclength[seg])
+        s, dist, foot, seg, ur = project_to_polyline(points, self.centerline, self.arclength, k=6,
+                                                     tree=self._kdtree())
+        nseg = len(self.centerline) - 1
         inside = ~(((seg == 0) & (ur < 0.0)) | ((seg == nseg - 1) & (ur > 1.0)))
-        return CenterlineQuery(
-            s=s,
-            radius=self.radius_at(s),
-            distance=dist[rows, best],
-            foot=foot[rows, best],
-            segment=seg,
-            inside_span=inside,
-        )
+        return CenterlineQuery(s=s, radius=self.radius_at(s), distance=dist, foot=foot, segment=seg,
+                               inside_span=inside)
 
     def wall_distance(self, points: np.ndarray, floor: bool = True) -> np.ndarray:
         """Distance from points to the wall within their cross-section, positive inside.
@@ -1335,6 +1370,10 @@ WORLDS: dict[str, Callable[..., World]] = {
 
 RANDOM_WORLDS: tuple[str, ...] = ("pipe", "cave")
 """Worlds whose geometry depends on the seed."""
+DATA_WORLDS: tuple[str, ...] = ("cave", "pipe", "channel", "walls", "vertical")
+"""World types a dataset episode can draw (:func:`sample_params`)."""
+EXPLORE_WORLDS: tuple[str, ...] = ("cave", "pipe", "channel", "bend", "vertical")
+"""World names an exploration accepts (:func:`preset`)."""
 
 
 def _param_names(name: str) -> list[str]:
@@ -1348,6 +1387,49 @@ def default_params(name: str) -> dict:
         raise ValueError(f"unknown world {name!r}; known worlds: {sorted(WORLDS)}")
     sig = inspect.signature(WORLDS[name])
     return {k: p.default for k, p in sig.parameters.items() if k != "seed"}
+
+
+def _uniform(rng: np.random.Generator, lo: float, hi: float, digits: int) -> float:
+    return round(float(rng.uniform(lo, hi)), digits)
+
+
+def sample_params(name: str, rng: np.random.Generator, length: float = 2.5) -> dict:
+    """Randomised parameters of a world for a dataset episode (the ranges of ``docs/dataset.md``).
+
+    Parameters
+    ----------
+    name : str
+        Key of :data:`WORLDS`.
+    rng : numpy.random.Generator
+        The episode's generator (draws happen in a fixed order per world).
+    length : float
+        Centre-line length of the worlds that take one, m.
+    """
+    if name in ("cave", "pipe"):
+        return {"length": length}
+    if name == "walls":
+        return {"spacing": _uniform(rng, 0.15, 0.21, 4), "length": length}
+    if name in ("channel", "bend"):
+        return {"spacing": _uniform(rng, 0.17, 0.21, 4), "bend_radius": _uniform(rng, 0.45, 0.9, 3),
+                "angle_deg": _uniform(rng, 30.0, 120.0, 1), "turn": str(rng.choice(["left", "right"]))}
+    if name == "vertical":
+        return {"diameter": _uniform(rng, 0.18, 0.21, 4), "length": min(length, 1.5)}
+    raise ValueError(f"unknown world {name!r}; known worlds: {sorted(WORLDS)}")
+
+
+def preset(name: str, length: float = 3.0) -> tuple[str, dict]:
+    """The factory and parameters of a named exploration world about ``length`` m long.
+
+    ``bend`` is the paper's 550 mm bend at 210 mm (a ``channel`` whose angle fills the length).
+    """
+    if name in ("cave", "pipe", "vertical"):
+        return name, {"length": length}
+    if name in ("channel", "bend"):
+        arc = max(length - 0.75 - 0.3, 0.3)
+        return "channel", {"spacing": 0.21, "bend_radius": 0.55, "angle_deg": min(180.0, float(np.degrees(arc / 0.55)))}
+    if name == "walls":
+        return "walls", {"length": length}
+    raise ValueError(f"unknown world {name!r}; known worlds: {sorted(WORLDS)}")
 
 
 def make_world(name: str, seed: int = 0, **params: Any) -> World:

@@ -19,12 +19,13 @@ import pathlib
 from typing import Any
 
 from recog import ModelConfig
+from simdata.sensors import SENSOR_LEVELS
 
 KINDS = ("lstm", "mlp")
 DEVICES = ("auto", "cpu", "cuda")
 LOSSES = ("normalised", "mm")
 SELECTS = ("mean_mm", "loss")
-SENSOR_CHOICES = ("", "clean", "default", "harsh")
+SENSOR_CHOICES = ("",) + tuple(SENSOR_LEVELS)
 
 RUNTIME_FIELDS = ("data", "device", "num_workers", "threads", "time_limit_s")
 """Fields that may differ between a run and its ``--resume`` (they do not change the arithmetic;

@@ -55,7 +55,7 @@ log = logging.getLogger(__name__)
 
 SLACK_TOL = 0.5e-3
 """A reading within this distance of the natural length means a slack thread, m."""
-LEVELS = ("clean", "default", "harsh")
+LEVELS = tuple(SENSOR_LEVELS)
 QUICK_MLP = {"kind": "mlp", "model": {"hidden_size": 256, "num_layers": 2}, "window": 20, "stride": 10,
              "burn_in": 0, "batch_size": 64, "lr": 2e-3, "min_lr": 1e-4, "warmup_steps": 100, "max_steps": 1500,
              "eval_interval": 250, "patience": 0, "random_starts": True}
