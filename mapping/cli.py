@@ -61,7 +61,7 @@ def _run(args) -> int:
 
     try:
         episodes = None if args.episodes is None else [int(k) for k in args.episodes.split(",") if k.strip()]
-        results = run(args.data, args.out, episodes=episodes, mode=args.mode, model=args.model,
+        results = run(args.data, args.out, episodes=episodes, mode=args.mode, model=args.model, odometry=args.odometry,
                       progress=None if args.no_progress else (lambda stage, x: print(f"mapping run: {stage}",
                                                                                      file=sys.stderr)))
     except (DatasetError, ExploreError, ValueError, FileNotFoundError) as exc:
@@ -135,6 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--mode", default="estimated", help="estimated or oracle")
     p.add_argument("--model", help="recogniser run or model folder (default: the shipped model)")
+    p.add_argument("--odometry", default="lsq", help=EXPLORE_HELP["odometry"] + " (default lsq)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_run)
     p = sub.add_parser("benchmark", help="explorations over worlds and seeds, aggregated (mean, sd, median, worst)")

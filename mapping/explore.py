@@ -83,6 +83,7 @@ class ExploreConfig:
     rate: float = 50.0
     sensor: str = "default"
     video: bool = True
+    odometry: str = "lsq"
 
     def __post_init__(self):
         if self.world not in EXPLORE_WORLDS:
@@ -97,6 +98,10 @@ class ExploreConfig:
             raise ExploreError(f"travel must be 0.05 m to the world length, got {self.travel}")
         if not 1.0 <= self.max_time <= 7200:
             raise ExploreError(f"max_time must be 1-7200 s, got {self.max_time}")
+        from mapping.odometry import ANCHORS
+
+        if self.odometry not in ANCHORS:
+            raise ExploreError(f"odometry must be one of {', '.join(ANCHORS)}, got {self.odometry!r}")
         if self.model is not None and not Path(self.model).exists():
             raise ExploreError(f"{self.model}: model not found")
 
@@ -113,7 +118,7 @@ EXPLORE_HELP = {
     "travel": "stop after this much travel, m (default length - 1)", "max_time": "simulated time limit, s",
     "mode": "estimated or oracle", "model": "recogniser run or model folder (default: the shipped model)",
     "period": "gait ΔT, s", "delay": "gait Δt, s", "rate": "sensor rate, Hz", "sensor": "clean, default or harsh",
-    "video": "write explore.mp4",
+    "video": "write explore.mp4", "odometry": "odometry variant: lsq, longest or nearest (mapping.odometry.ANCHORS)",
 }
 """Help text of the ``mapping explore`` flags (the flags themselves come from :class:`ExploreConfig`)."""
 
@@ -265,19 +270,23 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
     save_episode(out / EPISODE_DIR, arrays, attrs, config.rate, config.sensor)
     simulate_s = time.perf_counter() - t0
     return run_episode(out / EPISODE_DIR, 0, out, mode=config.mode, recognizer=recognizer,
-                       timings={"simulate_s": simulate_s}, progress=progress)
+                       timings={"simulate_s": simulate_s}, progress=progress, odometry=config.odometry)
 
 
 def run(data, out, episodes=None, mode: str = "estimated", model: str | None = None,
-        progress: Callable[[str, float], None] | None = None) -> list[dict]:
+        progress: Callable[[str, float], None] | None = None, odometry: str = "lsq") -> list[dict]:
     """``mapping run``: map recorded episodes of the dataset ``data`` without simulating.
 
     One episode writes its outputs into ``out``; several write ``out/episode_{k:06d}/`` each.
     """
     from simdata import dataset
 
+    from mapping.odometry import ANCHORS
+
     if mode not in MODES:
         raise ExploreError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if odometry not in ANCHORS:
+        raise ExploreError(f"odometry must be one of {', '.join(ANCHORS)}, got {odometry!r}")
     ds = dataset.Dataset(data)
     indices = [e["index"] for e in ds.episodes()] if episodes is None else [int(k) for k in episodes]
     for k in indices:
@@ -288,16 +297,17 @@ def run(data, out, episodes=None, mode: str = "estimated", model: str | None = N
     from simdata.io import write_json_atomic
 
     write_json_atomic(out / "run_config.json", {"data": str(Path(data).resolve()), "episodes": indices, "mode": mode,
-                                                "model": None if model is None else str(model)})
+                                                "model": None if model is None else str(model), "odometry": odometry})
     results = []
     for k in indices:
         target = out if len(indices) == 1 else out / f"episode_{k:06d}"
-        results.append(run_episode(data, k, target, mode=mode, recognizer=recognizer, progress=progress))
+        results.append(run_episode(data, k, target, mode=mode, recognizer=recognizer, progress=progress,
+                                   odometry=odometry))
     return results
 
 
 def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=None, timings: dict | None = None,
-                progress: Callable[[str, float], None] | None = None) -> dict:
+                progress: Callable[[str, float], None] | None = None, odometry: str = "lsq") -> dict:
     """Recognise, dead-reckon, map and score one recorded episode; write every artefact into ``out``."""
     from mapping import contacts as C
     from mapping import evaluate as E
@@ -372,7 +382,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     nodes_cloud = surface(rec["nodes"])
     tn_run, _, _, _ = score("true nodes", nodes_cloud, traj_true)
     results["true_nodes"] = tn_run["metrics"]
-    odo_true = O.run_odometry(rec["shapes_true"], grip, rec["R"][0], rec["t"][0], anchor="lsq")
+    odo_true = O.run_odometry(rec["shapes_true"], grip, rec["R"][0], rec["t"][0], anchor=odometry)
     results["odometry_true_shapes"] = E.M.score_trajectory(
         _cycle_mean(odo_true.nodes.reshape(T, -1, 3).mean(axis=1), cycle), traj_true)
     if shapes_est is not None:
@@ -380,7 +390,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
         results["recognition"] = {"mean_mm": 1000 * float(err.mean()), "median_mm": 1000 * float(np.median(err)),
                                   "p95_mm": 1000 * float(np.percentile(err, 95))}
         t_odo = time.perf_counter()
-        odo = O.run_odometry(shapes_est, grip, rec["R"][0], rec["t"][0], anchor="lsq")
+        odo = O.run_odometry(shapes_est, grip, rec["R"][0], rec["t"][0], anchor=odometry)
         timings["odometry_s"] = time.perf_counter() - t_odo
         traj_est = _cycle_mean(odo.nodes.reshape(T, -1, 3).mean(axis=1), cycle)
         est_run, est_tube, est_mesh, est_tubemodel = score("estimated", surface(odo.nodes), traj_est)
@@ -394,7 +404,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     m = head["metrics"]
     path_length = float(np.sum(np.linalg.norm(np.diff(traj_true, axis=0), axis=1)))
     metrics = {
-        "mode": mode, "world": world_name, "seed": seed,
+        "mode": mode, "world": world_name, "seed": seed, "odometry": odometry,
         "accuracy_mm": 1000 * m["accuracy"], "completeness_mm": 1000 * m["completeness"],
         "chamfer_l1_mm": 1000 * m["chamfer_l1"],
         "fscore": {"5": m["fscore_5mm"], "10": m["fscore_10mm"], "20": m["fscore_20mm"]},

@@ -167,6 +167,10 @@ def chain_poses(shapes: np.ndarray, anchors: dict[int, tuple[np.ndarray, np.ndar
     return R, t
 
 
+ANCHORS = ("lsq", "longest", "nearest")
+"""The odometry variants (anchor rules) a run can select (``mapping explore/run --odometry``)."""
+
+
 def run_odometry(shapes: np.ndarray, grip: np.ndarray, R0: np.ndarray, t0: np.ndarray, anchor: str = "longest",
                  contact_nodes=WAIST_NODES) -> OdometryResult:
     """Dead-reckon the world poses of all units from shapes and grip states.

@@ -5,8 +5,12 @@ Values marked *assumed* are not published; each says why it was chosen and what 
 calibrated against.  ``docs/parameters.md`` is the human-readable version of this module; the
 material curves themselves live in the CSV tables of ``simdata/data`` (see ``materials``).
 
-Nothing else in the package hard-codes a geometric or material number: the static model, the
-MuJoCo builder, the dataset writer, recognition and mapping all read them from here.
+The paper's geometry, the material laws' parameters and the supply live here and nowhere else:
+the static model, the MuJoCo builder, the dataset writer, recognition and mapping all read them
+from here.  The simulator's own modelling parameters (pad size, contact softness, damping, spin
+hold, pneumatic lag, time step) are the defaults of ``simdata.robot.RobotConfig``, the sensor
+models' those of ``simdata.sensors``; every one is listed, with why and what it was calibrated
+against, in ``docs/parameters.md``.
 """
 
 from __future__ import annotations

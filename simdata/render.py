@@ -15,6 +15,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from .style import style_scene  # noqa: F401  (re-exported)
+
 log = logging.getLogger(__name__)
 
 
@@ -84,15 +86,6 @@ class VideoWriter:
             self.writer.close()
             self.renderer.close()
             self._tmp.unlink(missing_ok=True)
-
-
-def style_scene(spec: mujoco.MjSpec) -> None:
-    """Lighting and background for offscreen frames (the worlds define no lights)."""
-    spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
-    spec.visual.headlight.diffuse = [0.65, 0.65, 0.65]
-    spec.visual.headlight.specular = [0.1, 0.1, 0.1]
-    spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX, builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
-                     rgb1=[0.85, 0.88, 0.92], rgb2=[0.55, 0.6, 0.7], width=64, height=64)
 
 
 def camera_for(heading: np.ndarray) -> dict:

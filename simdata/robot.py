@@ -29,7 +29,7 @@ import numpy as np
 
 from . import t6
 from .materials import Materials, load_materials
-from .render import style_scene
+from .style import style_scene
 from .params import GEOMETRY, SUPPLY, Friction, UnitGeometry, friction_variant
 
 log = logging.getLogger(__name__)
@@ -234,6 +234,7 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
     L = geometry.strut_length
     n_struts = 6 * config.n_units
     m_strut = config.total_mass / n_struts
+    cls, bumper_cls = _contact_classes(spec, config)
     for k in range(config.n_units):
         for s, (a, b) in enumerate(t6.STRUTS):
             pa, pb = nodes[k, a], nodes[k, b]
@@ -242,11 +243,9 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
             body = spec.worldbody.add_body(name=_name(k, f"strut{t6.STRUT_NAMES[s]}"), pos=mid, quat=_quat(Rb))
             body.add_freejoint()
             half = Rb.T @ (0.5 * (pb - pa))  # body frame: z along the strut
-            body.add_geom(name=_name(k, f"rod{t6.STRUT_NAMES[s]}"), type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            body.add_geom(default=cls, name=_name(k, f"rod{t6.STRUT_NAMES[s]}"), type=mujoco.mjtGeom.mjGEOM_CAPSULE,
                           fromto=np.concatenate([-half, half]), size=[geometry.strut_radius, 0, 0],
-                          mass=0.6 * m_strut, contype=2, conaffinity=1, condim=3,
-                          friction=[config.strut_friction, 0.005, 0.0001],
-                          solref=config.contact_solref, solimp=config.contact_solimp, rgba=[0.9, 0.9, 0.85, 1])
+                          mass=0.6 * m_strut, rgba=[0.9, 0.9, 0.85, 1])
             for node, rel in ((a, -half), (b, half)):
                 name = t6.NODE_NAMES[node]
                 body.add_site(name=_name(k, name), pos=rel, size=[0.002, 0, 0])
@@ -256,12 +255,10 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
                     radial = nodes[k, node] - origin
                     radial = radial - (radial @ axis) * axis
                     pos = rel + config.bumper_offset * Rb.T @ radial / np.linalg.norm(radial)
-                body.add_geom(name=_name(k, ("bumper_" if bumper else "tip_") + name), type=mujoco.mjtGeom.mjGEOM_SPHERE,
-                              pos=pos, size=[config.bumper_radius if bumper else config.tip_radius, 0, 0],
-                              mass=0.2 * m_strut, contype=2, conaffinity=1, condim=3,
-                              friction=[config.bumper_friction if bumper else config.strut_friction, 0.005, 0.0001],
-                              solref=config.contact_solref, solimp=config.contact_solimp,
-                              rgba=[0.1, 0.1, 0.1, 1] if bumper else [0.3, 0.5, 0.9, 1])
+                body.add_geom(default=bumper_cls if bumper else cls, name=_name(k, ("bumper_" if bumper else "tip_") + name),
+                              type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=pos,
+                              size=[config.bumper_radius if bumper else config.tip_radius, 0, 0],
+                              mass=0.2 * m_strut, rgba=[0.1, 0.1, 0.1, 1] if bumper else [0.3, 0.5, 0.9, 1])
         for j, (a, b) in enumerate(t6.THREADS):
             # the rubber law as a native deadband spring: tension-only, computed inside mj_step
             ten = spec.add_tendon(name=_name(k, f"thread{j}"), damping=[config.thread_damping, 0, 0],
@@ -292,6 +289,28 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
             spec.add_equality(type=mujoco.mjtEq.mjEQ_CONNECT, objtype=mujoco.mjtObj.mjOBJ_SITE,
                               name1=_name(k, t6.NODE_NAMES[top]), name2=_name(k + 1, t6.NODE_NAMES[bottom]),
                               solref=config.joint_solref, solimp=config.joint_solimp)
+
+
+ROBOT_CLASS = "robot"
+"""MjSpec default class of the robot's collision geoms (``robot_bumper`` below it for the pads)."""
+
+
+def _contact_classes(spec: mujoco.MjSpec, config: RobotConfig):
+    """The robot's contact settings, once, as MuJoCo default classes (like the walls' ``wall`` class).
+
+    Robot geoms collide with the world (contype 2, conaffinity 1) but not with each other.
+    """
+    cls = spec.find_default(ROBOT_CLASS) or spec.add_default(ROBOT_CLASS, spec.default)
+    cls.geom.contype, cls.geom.conaffinity, cls.geom.condim = 2, 1, 3
+    cls.geom.friction = [config.strut_friction, 0.005, 0.0001]
+    cls.geom.solref = list(config.contact_solref)
+    cls.geom.solimp = list(config.contact_solimp)
+    pad = spec.find_default(ROBOT_CLASS + "_bumper") or spec.add_default(ROBOT_CLASS + "_bumper", cls)
+    pad.geom.contype, pad.geom.conaffinity, pad.geom.condim = 2, 1, 3
+    pad.geom.friction = [config.bumper_friction, 0.005, 0.0001]
+    pad.geom.solref = list(config.contact_solref)
+    pad.geom.solimp = list(config.contact_solimp)
+    return cls, pad
 
 
 def _strut_rotation(pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
