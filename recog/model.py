@@ -716,15 +716,9 @@ def load_model(path_dir) -> tuple[ShapeModel, dict[str, Any]]:
     if not isinstance(meta.get("extra", {}), dict):
         raise ModelError(f"{meta_path}: 'extra' must be a JSON object")
 
-    try:
-        blob = w_path.read_bytes()
-    except FileNotFoundError:
-        raise ModelError(f"{w_path}: file missing") from None
-    except OSError as exc:
-        raise ModelError(f"{w_path}: cannot be read ({_one_line(exc)})") from None
-    digest = meta.get("weights_sha256")
-    if digest is not None and hashlib.sha256(blob).hexdigest() != digest:
-        raise ModelError(f"{w_path}: checksum mismatch (corrupt, or not the weights {META_FILE} describes)")
+    from simdata.io import read_verified
+
+    blob = read_verified(w_path, meta.get("weights_sha256"), ModelError, f"weights {META_FILE}")
     try:
         tensors = st_load(blob)
     except Exception as exc:  # safetensors raises its own error types for malformed files

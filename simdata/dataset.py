@@ -163,12 +163,7 @@ def _dumps(obj, where: str, **kw) -> str:
         raise DatasetError(f"{where}: not valid JSON ({exc})") from None
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+from .io import sha256 as _sha256  # noqa: E402  (the one file checksum)
 
 
 def _fsync(path: Path) -> None:

@@ -48,6 +48,20 @@ def sha256(path) -> str:
     return h.hexdigest()
 
 
+def read_verified(path, sha256_hex: str | None, error: type = ValueError, what: str = "file") -> bytes:
+    """Read a whole file and check its sha256 (``None``: no check); ``error`` with one line naming it."""
+    path = Path(path)
+    try:
+        blob = path.read_bytes()
+    except FileNotFoundError:
+        raise error(f"{path}: file missing") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot be read ({str(exc).splitlines()[0]})") from None
+    if sha256_hex is not None and hashlib.sha256(blob).hexdigest() != sha256_hex:
+        raise error(f"{path}: checksum mismatch (corrupt, or not the {what} its metadata describes)")
+    return blob
+
+
 def read_json(path, what: str = "JSON file") -> dict:
     """Read a JSON document; ``ValueError`` with one line naming the file if missing or corrupt."""
     path = Path(path)
@@ -59,4 +73,4 @@ def read_json(path, what: str = "JSON file") -> dict:
         raise ValueError(f"{path}: corrupt {what} ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
 
 
-__all__ = ["write_bytes_atomic", "write_text_atomic", "write_json_atomic", "sha256", "read_json"]
+__all__ = ["write_bytes_atomic", "write_text_atomic", "write_json_atomic", "sha256", "read_json", "read_verified"]

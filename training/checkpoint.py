@@ -30,6 +30,7 @@ from typing import Any
 import torch
 
 from recog import ModelError
+from simdata.io import read_verified
 from recog.model import read_json
 
 log = logging.getLogger(__name__)
@@ -191,14 +192,7 @@ def load_checkpoint(run_dir, step: int | None = None) -> tuple[dict[str, torch.T
                               f"(this code reads {FORMAT_VERSION})")
     if meta.get("step") != step:
         raise CheckpointError(f"{j_path}: records step {meta.get('step')!r}, its name says {step}")
-    try:
-        blob = t_path.read_bytes()
-    except FileNotFoundError:
-        raise CheckpointError(f"{t_path}: file missing") from None
-    except OSError as exc:
-        raise CheckpointError(f"{t_path}: cannot be read ({_one_line(exc)})") from None
-    if hashlib.sha256(blob).hexdigest() != meta.get("tensors_sha256"):
-        raise CheckpointError(f"{t_path}: checksum mismatch (corrupt, or not the tensors {j_path.name} describes)")
+    blob = read_verified(t_path, str(meta.get("tensors_sha256")), CheckpointError, f"tensors {j_path.name}")
     try:
         tensors = st_load(blob)
     except Exception as exc:  # safetensors raises its own error types
