@@ -521,17 +521,13 @@ _ENTRY_KEYS = ("index", "file", "world", "world_seed", "split", "n_frames", "dur
 
 def load_info(root) -> dict:
     """Read and check ``root/info.json``; raise :class:`DatasetError` if missing, corrupt or of another version."""
+    from .io import read_json
+
     path = Path(root) / INFO_FILE
     try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: not found (not a dataset directory?)") from None
-    except OSError as exc:
-        raise DatasetError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    try:
-        info = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise DatasetError(f"{path}: corrupt JSON ({exc.msg} at line {exc.lineno})") from None
+        info = read_json(path, "not a dataset directory?")
+    except ValueError as exc:
+        raise DatasetError(str(exc)) from None
     if not isinstance(info, dict) or info.get("format") != FORMAT:
         raise DatasetError(f"{path}: not a {FORMAT} dataset (format = {info.get('format') if isinstance(info, dict) else None!r})")
     if info.get("format_version") != FORMAT_VERSION:

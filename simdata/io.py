@@ -68,9 +68,11 @@ def read_json(path, what: str = "JSON file") -> dict:
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:
-        raise ValueError(f"{path}: {what} not found") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: corrupt {what} ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
+        raise ValueError(f"{path}: not found ({what})") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: corrupt JSON ({exc.msg} at line {exc.lineno}; {what})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: cannot read ({type(exc).__name__}: {str(exc).splitlines()[0]}; {what})") from None
 
 
 __all__ = ["write_bytes_atomic", "write_text_atomic", "write_json_atomic", "sha256", "read_json", "read_verified"]
