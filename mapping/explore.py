@@ -84,6 +84,8 @@ class ExploreConfig:
     sensor: str = "default"
     video: bool = True
     odometry: str = "lsq"
+    grip: str = "settle"
+    sensors: str = "all"
 
     def __post_init__(self):
         if self.world not in EXPLORE_WORLDS:
@@ -98,10 +100,12 @@ class ExploreConfig:
             raise ExploreError(f"travel must be 0.05 m to the world length, got {self.travel}")
         if not 1.0 <= self.max_time <= 7200:
             raise ExploreError(f"max_time must be 1-7200 s, got {self.max_time}")
-        from mapping.odometry import ANCHORS
+        from mapping.odometry import ANCHORS, GRIPS
 
         if self.odometry not in ANCHORS:
             raise ExploreError(f"odometry must be one of {', '.join(ANCHORS)}, got {self.odometry!r}")
+        _check_choice("grip", self.grip, GRIPS)
+        _check_choice("sensors", self.sensors, SENSOR_SETS)
         if self.model is not None and not Path(self.model).exists():
             raise ExploreError(f"{self.model}: model not found")
 
@@ -113,12 +117,23 @@ class ExploreConfig:
         return self.travel if self.travel is not None else max(0.1, self.length - 1.0)
 
 
+SENSOR_SETS = ("all", "touch")
+"""The robot's sensors a run may use: ``all`` (threads, valves, IMU) or ``touch`` (threads and valves)."""
+
+
+def _check_choice(name: str, value, choices) -> None:
+    if value not in choices:
+        raise ExploreError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
+
+
 EXPLORE_HELP = {
     "world": "cave, pipe, channel, bend or vertical", "length": "centre-line length of the world, m",
     "travel": "stop after this much travel, m (default length - 1)", "max_time": "simulated time limit, s",
     "mode": "estimated or oracle", "model": "recogniser run or model folder (default: the shipped model)",
     "period": "gait ΔT, s", "delay": "gait Δt, s", "rate": "sensor rate, Hz", "sensor": "clean, default or harsh",
     "video": "write explore.mp4", "odometry": "odometry variant: lsq, longest or nearest (mapping.odometry.ANCHORS)",
+    "grip": "grip from the valves or from the settle contact detector: valves or settle",
+    "sensors": "all (threads, valves, IMU) or touch (threads and valves)",
 }
 """Help text of the ``mapping explore`` flags (the flags themselves come from :class:`ExploreConfig`)."""
 
@@ -247,6 +262,7 @@ def load_episode(data, index: int) -> dict:
         "contact_points": f64("contacts/pos")[keep], "contact_normals": f64("contacts/normal")[keep],
         "contact_step": step[keep], "contact_unit": a["contacts/unit"][keep].astype(np.int64),
         "contact_truth": {k.split("/")[1]: f64(k) for k in dataset.FEATURES if k.startswith("contact_truth/")},
+        "imu_accel": f64("imu/accel"), "imu_gyro": f64("imu/gyro"),
         "world": world, "bumper_config": rconf, "period": period, "delay": delay, "rate": ds.rate_hz, "attrs": attrs,
     }
 
@@ -270,11 +286,13 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
     save_episode(out / EPISODE_DIR, arrays, attrs, config.rate, config.sensor)
     simulate_s = time.perf_counter() - t0
     return run_episode(out / EPISODE_DIR, 0, out, mode=config.mode, recognizer=recognizer,
-                       timings={"simulate_s": simulate_s}, progress=progress, odometry=config.odometry)
+                       timings={"simulate_s": simulate_s}, progress=progress, odometry=config.odometry,
+                       grip_source=config.grip, sensors=config.sensors)
 
 
 def run(data, out, episodes=None, mode: str = "estimated", model: str | None = None,
-        progress: Callable[[str, float], None] | None = None, odometry: str = "lsq") -> list[dict]:
+        progress: Callable[[str, float], None] | None = None, odometry: str = "lsq", grip: str = "settle",
+        sensors: str = "all") -> list[dict]:
     """``mapping run``: map recorded episodes of the dataset ``data`` without simulating.
 
     One episode writes its outputs into ``out``; several write ``out/episode_{k:06d}/`` each.
@@ -287,6 +305,10 @@ def run(data, out, episodes=None, mode: str = "estimated", model: str | None = N
         raise ExploreError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     if odometry not in ANCHORS:
         raise ExploreError(f"odometry must be one of {', '.join(ANCHORS)}, got {odometry!r}")
+    from mapping.odometry import GRIPS
+
+    _check_choice("grip", grip, GRIPS)
+    _check_choice("sensors", sensors, SENSOR_SETS)
     ds = dataset.Dataset(data)
     indices = [e["index"] for e in ds.episodes()] if episodes is None else [int(k) for k in episodes]
     for k in indices:
@@ -297,17 +319,19 @@ def run(data, out, episodes=None, mode: str = "estimated", model: str | None = N
     from simdata.io import write_json_atomic
 
     write_json_atomic(out / "run_config.json", {"data": str(Path(data).resolve()), "episodes": indices, "mode": mode,
-                                                "model": None if model is None else str(model), "odometry": odometry})
+                                                "model": None if model is None else str(model), "odometry": odometry,
+                                                "grip": grip, "sensors": sensors})
     results = []
     for k in indices:
         target = out if len(indices) == 1 else out / f"episode_{k:06d}"
         results.append(run_episode(data, k, target, mode=mode, recognizer=recognizer, progress=progress,
-                                   odometry=odometry))
+                                   odometry=odometry, grip_source=grip, sensors=sensors))
     return results
 
 
 def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=None, timings: dict | None = None,
-                progress: Callable[[str, float], None] | None = None, odometry: str = "lsq") -> dict:
+                progress: Callable[[str, float], None] | None = None, odometry: str = "lsq",
+                grip_source: str = "settle", sensors: str = "all") -> dict:
     """Recognise, dead-reckon, map and score one recorded episode; write every artefact into ``out``."""
     from mapping import contacts as C
     from mapping import evaluate as E
@@ -329,7 +353,21 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     T = len(rec["time"])
     cycle = max(1, int(round(5 * period * rate)))
     traj_true = _cycle_mean(rec["nodes"].reshape(T, -1, 3).mean(axis=1), cycle)
-    grip = O.grip_from_valves(rec["valves"])
+    from mapping.contact_detect import SettleDetector, score as score_detection
+
+    valve_grip = O.grip_from_valves(rec["valves"])
+    settle_grip = SettleDetector()(rec["readings"], rec["valves"], rate) > 0.5
+    grip = settle_grip if grip_source == "settle" else valve_grip
+    truth_grip = rec["contact_truth"]["bilateral"] > 0.5
+
+    def odometry_of(shapes, g, imu):
+        up = O.imu_up(shapes, rec["imu_accel"]) if imu and odometry == "lsq" else None
+        return O.run_odometry(shapes, g, rec["R"][0], rec["t"][0], anchor=odometry, up=up)
+
+    def traj_of(odo):
+        return _cycle_mean(odo.nodes.reshape(T, -1, 3).mean(axis=1), cycle)
+
+    use_imu = sensors == "all"
     # The pad's effective reach along the unit's radial direction is less than its 25 mm at rest
     # (struts tilt, the pad is round): calibrated so node-based points sit on MuJoCo's contacts
     # (median signed wall distance 0 with true nodes in a cave).
@@ -382,17 +420,25 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     nodes_cloud = surface(rec["nodes"])
     tn_run, _, _, _ = score("true nodes", nodes_cloud, traj_true)
     results["true_nodes"] = tn_run["metrics"]
-    odo_true = O.run_odometry(rec["shapes_true"], grip, rec["R"][0], rec["t"][0], anchor=odometry)
-    results["odometry_true_shapes"] = E.M.score_trajectory(
-        _cycle_mean(odo_true.nodes.reshape(T, -1, 3).mean(axis=1), cycle), traj_true)
+    # today's chaining (valve grip, no IMU), then contact-gated, then + IMU tilt; true contact as oracle
+    variants = {"": (valve_grip, False), "_settle": (settle_grip, False), "_settle_imu": (settle_grip, True),
+                "_truth_contact_imu": (truth_grip, True)}
+    for suffix, (g, imu) in variants.items():
+        results["odometry_true_shapes" + suffix] = E.M.score_trajectory(
+            traj_of(odometry_of(rec["shapes_true"], g, imu)), traj_true)
+    results["contact_detection"] = {name: score_detection(g.astype(float), truth_grip, rate)
+                                    for name, g in (("valves", valve_grip), ("settle", settle_grip))}
     if shapes_est is not None:
         err = np.linalg.norm(shapes_est - rec["shapes_true"], axis=-1)
         results["recognition"] = {"mean_mm": 1000 * float(err.mean()), "median_mm": 1000 * float(np.median(err)),
                                   "p95_mm": 1000 * float(np.percentile(err, 95))}
+        for suffix, (g, imu) in list(variants.items())[:3]:
+            results["odometry_estimated_shapes" + (suffix or "_valves")] = E.M.score_trajectory(
+                traj_of(odometry_of(shapes_est, g, imu)), traj_true)
         t_odo = time.perf_counter()
-        odo = O.run_odometry(shapes_est, grip, rec["R"][0], rec["t"][0], anchor=odometry)
+        odo = odometry_of(shapes_est, grip, use_imu)
         timings["odometry_s"] = time.perf_counter() - t_odo
-        traj_est = _cycle_mean(odo.nodes.reshape(T, -1, 3).mean(axis=1), cycle)
+        traj_est = traj_of(odo)
         est_run, est_tube, est_mesh, est_tubemodel = score("estimated", surface(odo.nodes), traj_est)
         results["estimated"] = est_run["metrics"]
     timings["map_and_score_s"] = time.perf_counter() - t0
@@ -404,7 +450,8 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     m = head["metrics"]
     path_length = float(np.sum(np.linalg.norm(np.diff(traj_true, axis=0), axis=1)))
     metrics = {
-        "mode": mode, "world": world_name, "seed": seed, "odometry": odometry,
+        "mode": mode, "world": world_name, "seed": seed, "odometry": odometry, "grip": grip_source,
+        "sensors": sensors,
         "accuracy_mm": 1000 * m["accuracy"], "completeness_mm": 1000 * m["completeness"],
         "chamfer_l1_mm": 1000 * m["chamfer_l1"],
         "fscore": {"5": m["fscore_5mm"], "10": m["fscore_10mm"], "20": m["fscore_20mm"]},

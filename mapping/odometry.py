@@ -168,11 +168,47 @@ def chain_poses(shapes: np.ndarray, anchors: dict[int, tuple[np.ndarray, np.ndar
 
 
 ANCHORS = ("lsq", "longest", "nearest")
+GRIPS = ("valves", "settle")
+"""Where odometry reads grip from: the valve commands, or :class:`mapping.contact_detect.SettleDetector`."""
 """The odometry variants (anchor rules) a run can select (``mapping explore/run --odometry``)."""
 
 
+def imu_up(shapes: np.ndarray, accel: np.ndarray) -> np.ndarray:
+    """World 'up' measured by each unit's accelerometer, in its unit frame.
+
+    Parameters
+    ----------
+    shapes : (T, U, 12, 3) float
+        Unit shapes (they place the IMU strut in the unit frame: :func:`simdata.frames.imu_axes`).
+    accel : (T, U, 3) float
+        Accelerometer readings (specific force, sensor frame), m/s^2.
+
+    Returns
+    -------
+    (T, U, 3) float
+        Unit vectors; at rest the specific force points up, and the robot's own accelerations
+        are a few mm/s^2.
+    """
+    from simdata.robot import IMU_STRUT
+    from simdata.t6 import STRUT_NAMES, STRUTS
+
+    a, b = STRUTS[STRUT_NAMES.index(IMU_STRUT)]
+    S = np.asarray(shapes, dtype=float)
+    x = S[..., b, :] - S[..., a, :]
+    x /= np.linalg.norm(x, axis=-1, keepdims=True)
+    r = 0.5 * (S[..., a, :] + S[..., b, :])
+    z = r.copy()
+    z[..., 2] = 0.0  # away from the unit axis (z of the unit frame)
+    z -= np.sum(z * x, axis=-1, keepdims=True) * x
+    z /= np.linalg.norm(z, axis=-1, keepdims=True)
+    y = np.cross(z, x)
+    f = np.asarray(accel, dtype=float)
+    up = f[..., :1] * x + f[..., 1:2] * y + f[..., 2:3] * z
+    return up / np.maximum(np.linalg.norm(up, axis=-1, keepdims=True), 1e-9)
+
+
 def run_odometry(shapes: np.ndarray, grip: np.ndarray, R0: np.ndarray, t0: np.ndarray, anchor: str = "longest",
-                 contact_nodes=WAIST_NODES) -> OdometryResult:
+                 contact_nodes=WAIST_NODES, up: np.ndarray | None = None, tilt_gain: float = 0.2) -> OdometryResult:
     """Dead-reckon the world poses of all units from shapes and grip states.
 
     Parameters
@@ -191,6 +227,13 @@ def run_odometry(shapes: np.ndarray, grip: np.ndarray, R0: np.ndarray, t0: np.nd
         Nodes of a gripping unit assumed not to slip (default: the six waist nodes, which carry
         the bumpers): its pose is refitted each step so they stay put while its shape changes.
         ``None`` holds the whole unit frame instead (exact only for rigid gripping units).
+    up : (T, U, 3) float, optional
+        ``anchor="lsq"`` only: each unit's measured up direction in its unit frame
+        (:func:`imu_up`).  After each step the body is turned about its centroid by
+        ``tilt_gain`` of the rotation that aligns the units' mean predicted up with the world's
+        +z (a complementary filter: the accelerometer fixes pitch and roll, never yaw).
+    tilt_gain : float
+        Share of the tilt error corrected per step.
 
     Returns
     -------
@@ -206,7 +249,9 @@ def run_odometry(shapes: np.ndarray, grip: np.ndarray, R0: np.ndarray, t0: np.nd
     if anchor not in ("longest", "nearest", "lsq"):
         raise ValueError(f"unknown anchor rule {anchor!r}; use 'lsq', 'longest' or 'nearest'")
     if anchor == "lsq":
-        return _odometry_lsq(shapes, grip, R0, t0, contact_nodes)
+        return _odometry_lsq(shapes, grip, R0, t0, contact_nodes, up, tilt_gain)
+    if up is not None:
+        raise ValueError("the IMU tilt correction is implemented for anchor='lsq' only")
     contact = None if contact_nodes is None else np.asarray(contact_nodes, dtype=np.int64)
     R = np.zeros((T, U, 3, 3))
     t = np.zeros((T, U, 3))
@@ -257,7 +302,21 @@ def run_odometry(shapes: np.ndarray, grip: np.ndarray, R0: np.ndarray, t0: np.nd
     return OdometryResult(R=R, t=t, nodes=nodes, anchor=anchors_out, held=held_out)
 
 
-def _odometry_lsq(shapes, grip, R0, t0, contact_nodes) -> OdometryResult:
+def _tilt_correction(R: np.ndarray, up: np.ndarray, gain: float) -> np.ndarray:
+    """Rotation (3, 3) turning the units' mean world up (R_u up_u) by ``gain`` of the way onto +z."""
+    m = np.einsum("uij,uj->i", R, up)
+    m /= max(np.linalg.norm(m), 1e-12)
+    axis = np.cross(m, [0.0, 0.0, 1.0])
+    sin = np.linalg.norm(axis)
+    if sin < 1e-12:
+        return np.eye(3)
+    angle = gain * np.arctan2(sin, m[2])
+    k = axis / sin
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
+
+
+def _odometry_lsq(shapes, grip, R0, t0, contact_nodes, up=None, tilt_gain=0.2) -> OdometryResult:
     """Least-squares no-slip odometry: one rigid motion of the whole body per step.
 
     The unit shapes fix the body's configuration up to a rigid motion (the chain through the
@@ -284,6 +343,11 @@ def _odometry_lsq(shapes, grip, R0, t0, contact_nodes) -> OdometryResult:
         G, g = kabsch(src, dst)
         R[k] = np.einsum("ij,ujk->uik", G, Rl)
         t[k] = tl @ G.T + g
+        if up is not None:  # accelerometer: turn the body about its centroid toward the measured tilt
+            C = _tilt_correction(R[k], up[k], tilt_gain)
+            c = t[k].mean(axis=0)
+            R[k] = np.einsum("ij,ujk->uik", C, R[k])
+            t[k] = (t[k] - c) @ C.T + c
         world_prev = frames.to_world(shapes[k], R[k], t[k])
         held_out[k] = bool(held.any())
         anchors_out[k] = int(units[0])

@@ -78,6 +78,27 @@ def unit_pose(X: np.ndarray, strut_length: float = GEOMETRY.strut_length) -> tup
     return rigid_fit(ref, X)
 
 
+def imu_axes(pa: np.ndarray, pb: np.ndarray, axis_point: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """Axes of an IMU mounted at the midpoint of the strut ``pa -> pb``: the one definition.
+
+    x along the strut, z away from the unit's axis (the line through ``axis_point`` along
+    ``axis``), y = z x x.  Used by the MuJoCo builder (at rest) and by mapping (on a recognised
+    shape, in the unit frame: ``axis_point = 0``, ``axis = z``).
+
+    Returns
+    -------
+    (3, 3) float
+        Columns x, y, z of the sensor frame in the frame of the inputs.
+    """
+    x = np.asarray(pb, dtype=float) - pa
+    x = x / np.linalg.norm(x)
+    r = 0.5 * (np.asarray(pa, dtype=float) + pb) - axis_point
+    z = r - (r @ axis) * axis
+    z = z - (z @ x) * x
+    z = z / np.linalg.norm(z)
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
 def to_unit_frame(X: np.ndarray, strut_length: float = GEOMETRY.strut_length) -> np.ndarray:
     """Unit shape(s): nodes in their own unit frame, ``(..., 12, 3) float`` from world ``(..., 12, 3)``."""
     R, t = unit_pose(X, strut_length)

@@ -27,7 +27,7 @@ import logging
 import mujoco
 import numpy as np
 
-from . import t6
+from . import frames, t6
 from .materials import Materials, load_materials
 from .style import style_scene
 from .params import GEOMETRY, SUPPLY, Friction, UnitGeometry, friction_variant
@@ -339,14 +339,8 @@ def _add_imus(spec: mujoco.MjSpec, nodes: np.ndarray, axis: np.ndarray, origin: 
     s = t6.STRUT_NAMES.index(IMU_STRUT)
     a, b = t6.STRUTS[s]
     for k in range(n_units):
-        x = nodes[k, b] - nodes[k, a]
-        x /= np.linalg.norm(x)
-        mid = 0.5 * (nodes[k, a] + nodes[k, b])
-        r = mid - origin
-        z = r - (r @ axis) * axis
-        z -= (z @ x) * x
-        z /= np.linalg.norm(z)
-        quat = _quat(_strut_rotation(nodes[k, a], nodes[k, b]).T @ np.stack([x, np.cross(z, x), z], axis=1))
+        axes = frames.imu_axes(nodes[k, a], nodes[k, b], origin, axis)
+        quat = _quat(_strut_rotation(nodes[k, a], nodes[k, b]).T @ axes)
         body = spec.body(_name(k, f"strut{IMU_STRUT}"))
         site = _name(k, "imu")
         body.add_site(name=site, pos=[0, 0, 0], quat=quat, size=[0.004, 0.003, 0.001],

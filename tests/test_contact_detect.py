@@ -1,0 +1,50 @@
+"""Contact detection and IMU tilt from the robot's own signals, scored against the recorder's truth."""
+
+import numpy as np
+import pytest
+
+from mapping import metrics as M
+from mapping import odometry as O
+from mapping.contact_detect import SettleDetector, score, valve_detector
+from simdata import gait, worlds
+from simdata.record import record
+
+
+@pytest.fixture(scope="module")
+def crawl():
+    """A 30 s real crawl between 200 mm walls with default sensors (readings, valves, IMU, truth)."""
+    ep = record(worlds.make_world("walls", seed=11, spacing=0.20), gait.TravellingWave(5, 0.6, 0.2, reverse=True),
+                duration=30.0, rate=50.0, rng=np.random.default_rng(0))
+    return {k: np.asarray(v, dtype=float) if np.asarray(v).dtype.kind == "f" else np.asarray(v)
+            for k, v in ep.arrays.items()}
+
+
+def test_settle_detector_beats_the_valves_against_the_truth(crawl):
+    truth = crawl["contact_truth/bilateral"].astype(bool)
+    assert truth.mean() > 0.2  # the robot really grips
+    valves = score(valve_detector(crawl["thread/reading"], crawl["valves"], 50.0), truth, 50.0)
+    settle = score(SettleDetector()(crawl["thread/reading"], crawl["valves"], 50.0), truth, 50.0)
+    assert settle["precision"] > valves["precision"] + 0.1  # the valves claim grips that touch nothing
+    assert settle["f1"] > valves["f1"]
+    assert 0.0 <= settle["onset_delay_s"] < 0.5
+    # causal: the first frames' output does not depend on the future
+    p = SettleDetector()(crawl["thread/reading"], crawl["valves"], 50.0)
+    q = SettleDetector()(crawl["thread/reading"][:300], crawl["valves"][:300], 50.0)
+    np.testing.assert_array_equal(p[:300], q)
+
+
+def test_accelerometer_tilt_reduces_odometry_drift(crawl):
+    shapes, R, t = crawl["nodes/unit"], crawl["pose/rotation"], crawl["pose/translation"]
+    T = len(shapes)
+    up = O.imu_up(shapes, crawl["imu/accel"])
+    world_up = np.einsum("tuij,tuj->tui", R, up)
+    assert np.median(np.degrees(np.arccos(np.clip(world_up[..., 2], -1, 1)))) < 10.0
+    truth = crawl["nodes/world"].reshape(T, -1, 3).mean(axis=1)
+    grip = SettleDetector()(crawl["thread/reading"], crawl["valves"], 50.0) > 0.5
+    drift = {}
+    for imu in (False, True):
+        odo = O.run_odometry(shapes, grip, R[0], t[0], anchor="lsq", up=up if imu else None)
+        drift[imu] = M.score_trajectory(odo.nodes.reshape(T, -1, 3).mean(axis=1), truth)["ate"]
+    assert drift[True] < 0.8 * drift[False]  # the accelerometer removes the pitch that builds up per grip
+    with pytest.raises(ValueError, match="lsq"):
+        O.run_odometry(shapes, grip, R[0], t[0], anchor="longest", up=up)
