@@ -52,7 +52,7 @@ def hold(diameter: float, overrides: dict) -> None:
         p0 = sim.progress()
         sim.advance(2.0)
         pull = sim.robot.muscle_tensions()[:, 0, :].mean(axis=1)
-        length = sim.data.ten_length[sim.robot.idx.muscle_tendons[:, 0, :]]
+        length = sim.robot.muscle_lengths()[:, 0, :]
         eps = 1.0 - length.mean(axis=1) / sim.robot.muscle_rest_length
         n = _wall_force(sim)
         print(f"gravity {gravity!s:5}: wall N per unit {np.round(n, 2)} (sum {n.sum():.2f} N, "

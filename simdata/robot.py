@@ -7,7 +7,9 @@ Modelling decisions (see ``docs/robot.md`` for the why):
   is spread evenly over the 6N struts, 60 % in the rod and 20 % in each tip.
 * Threads (24 per unit) and muscles (12 per unit: Pattern 1 and 2, 6 each) are spatial tendons
   between strut-end sites; a muscle runs Y -> Z -> X -> Y -> Z, so its length is 2L plus its
-  triangle's two threads, exactly as in the static model.
+  triangle's two threads, exactly as in the static model.  The two Y -> Z legs run along one
+  rigid strut (constant length, no net force or torque on it), so the tendon is routed Z -> X -> Y
+  and the constant 2L is folded into the actuator gain (:meth:`Robot.muscle_lengths`).
 * Forces come from the same material laws as the static model (``simdata.materials``), applied
   each step by a ``motor`` actuator per tendon whose control is set between ``mj_step1`` and
   ``mj_step2`` (positions are current, so the law is realised exactly; see :class:`Robot`).  The
@@ -40,8 +42,8 @@ WAIST, TOP, BOTTOM = t6.WAIST, t6.TOP, t6.BOTTOM  # node sets live in t6
 #: Six anti-slip bumpers per unit (all waist nodes), as for the vertical pipe (Sec. IV-B.3).
 VERTICAL_BUMPERS = t6.WAIST_NAMES
 MAX_MUSCLE_FORCE = 100.0  # N; only a clamp (Eq. 10 at 0.5 MPa is < 10 N over the working range)
-#: Control periods between updates of the strut spin hold (20 ms: 4 periods of 5 ms).
-SPIN_EVERY = 4
+#: Period of the strut spin hold's torque update, s (a whole number of control periods).
+SPIN_PERIOD = 0.02
 #: The strut that carries each unit's IMU, at its midpoint (``docs/robot.md``, "IMU").
 IMU_STRUT = "A1"
 
@@ -79,15 +81,17 @@ class RobotConfig:
         robot the threads leave the tip component through off-axis holes and hold it.  0.02 N m/rad
         turns a bumper ~15 deg under the ~5 mN m its friction exerts; the armature keeps the
         spin's natural frequency (14 rad/s) well below the rate at which the torque is updated
-        (every :data:`SPIN_EVERY` control periods, 20 ms) (``docs/robot.md``, "Strut spin").
+        (every :data:`SPIN_PERIOD`, 20 ms) (``docs/robot.md``, "Strut spin").
     pressure_tau : float
         First-order time constant from valve to muscle pressure, s.
     supply_pressure : float
         Pa.
     timestep : float
-        s.
+        s.  Default 1/300 s (3.33 ms, was 2.5 ms): the physics figures hold (``docs/robot.md``,
+        "Time step"); 4 and 5 ms do not.
     control_dt : float
-        Period of the pressure/muscle-gain update, s (a multiple of ``timestep``).
+        Period of the pressure/muscle-gain update, s (a multiple of ``timestep``; 20 ms, the
+        50 Hz frame, must be a whole number of them).  Default 1/150 s (2 steps).
     impratio : float
         Ratio of frictional to normal constraint impedance (MuJoCo ``opt.impratio``).
     noslip_iterations : int
@@ -97,6 +101,10 @@ class RobotConfig:
         per cent of run time.  See ``docs/robot.md`` ("Friction without creep").
     gravity : bool
     contact_solref, contact_solimp, joint_solref, joint_solimp : tuple of float
+        Time constants are used as given: MuJoCo's ``refsafe`` clamp to 2 ``timestep`` is
+        disabled (:func:`configure_options`), so the 5 ms contacts and joints stay 5 ms.
+    contact_margin : float
+        MuJoCo geom margin of the robot's collision geoms, m (default 0; studied, no gain).
     """
 
     n_units: int = 5
@@ -115,8 +123,8 @@ class RobotConfig:
     muscle_damping: float = 0.2
     pressure_tau: float = 0.45
     supply_pressure: float = SUPPLY.pressure
-    timestep: float = 0.0025
-    control_dt: float = 0.005
+    timestep: float = 1.0 / 300.0
+    control_dt: float = 1.0 / 150.0
     impratio: float = 1.0
     muscle_friction: str = "factor"
     friction_solref: tuple = (0.004, 1.0)
@@ -127,6 +135,7 @@ class RobotConfig:
     contact_solimp: tuple = (0.9, 0.95, 0.001, 0.5, 2.0)
     joint_solref: tuple = (0.005, 1.0)
     joint_solimp: tuple = (0.99, 0.999, 0.001, 0.5, 2.0)
+    contact_margin: float = 0.0
 
     def __post_init__(self):
         friction_variant(self.variant)
@@ -272,7 +281,10 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
                 ten = spec.add_tendon(name=tname, damping=[config.muscle_damping, 0, 0],
                                       solref_friction=config.friction_solref, solimp_friction=config.friction_solimp,
                                       rgba=[0.2, 0.7, 0.2, 1] if pattern == 1 else [0.6, 0.2, 0.7, 1], width=0.0015)
-                for node in tri.route:
+                # the 4/3 route Y -> Z -> X -> Y -> Z less its two Y -> Z legs along the rigid strut:
+                # they add a constant 2L and apply no net force or torque to the strut, so the tendon
+                # runs Z -> X -> Y and Robot folds 2L into the affine gain (Robot.muscle_lengths)
+                for node in tri.route[1:4]:
                     ten.wrap_site(_name(k, t6.NODE_NAMES[node]))
                 # Eq. 10 is affine in the route length: force = gainprm[0] + gainprm[1] * l at ctrl 1;
                 # Robot sets gainprm from the current pressure; forcerange keeps it pull-only.
@@ -305,11 +317,13 @@ def _contact_classes(spec: mujoco.MjSpec, config: RobotConfig):
     cls.geom.friction = [config.strut_friction, 0.005, 0.0001]
     cls.geom.solref = list(config.contact_solref)
     cls.geom.solimp = list(config.contact_solimp)
+    cls.geom.margin = config.contact_margin
     pad = spec.find_default(ROBOT_CLASS + "_bumper") or spec.add_default(ROBOT_CLASS + "_bumper", cls)
     pad.geom.contype, pad.geom.conaffinity, pad.geom.condim = 2, 1, 3
     pad.geom.friction = [config.bumper_friction, 0.005, 0.0001]
     pad.geom.solref = list(config.contact_solref)
     pad.geom.solimp = list(config.contact_solimp)
+    pad.geom.margin = config.contact_margin
     return cls, pad
 
 
@@ -386,6 +400,8 @@ def configure_options(spec: mujoco.MjSpec, config: RobotConfig) -> None:
     spec.option.gravity = [0, 0, -9.81] if config.gravity else [0, 0, 0]
     spec.option.impratio = config.impratio
     spec.option.noslip_iterations = config.noslip_iterations
+    # solref time constants as configured (5 ms), not clamped to 2 timesteps (docs/robot.md "Time step")
+    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_REFSAFE
 
 
 def index_model(model: mujoco.MjModel, n_units: int) -> RobotIndex:
@@ -455,6 +471,8 @@ class Robot:
         self.idx = index_model(model, config.n_units)
         self.muscle_rest_length = t6.muscle_rest_length(geometry.strut_length, geometry.muscle_slack_factor)
         self.capstan = config.friction.capstan_factor
+        #: ten_length of a muscle tendon + this = its 4/3 route (the two same-strut Y-Z legs, 2L).
+        self.muscle_route_offset = 2.0 * geometry.strut_length
         self.valves = np.zeros((config.n_units, 2))
         self.pressure = np.zeros((config.n_units, 2))
         self._substeps = max(1, int(round(config.control_dt / model.opt.timestep)))
@@ -475,6 +493,7 @@ class Robot:
         model.dof_armature[self._spin_dof] = config.spin_armature
         self._spin0 = self._spin_angle()
         self._spin_count = 0
+        self._spin_every = max(1, int(round(SPIN_PERIOD / (self._substeps * model.opt.timestep))))
         a = self._mus_a
         self._mus_slice = slice(int(a[0]), int(a[0]) + len(a)) if np.array_equal(a, np.arange(a[0], a[0] + len(a))) else a
 
@@ -532,17 +551,22 @@ class Robot:
         in between while it sticks.  ``"factor"`` applies c T always.
         """
         a0, a1 = self._eq10_terms(pressure)
-        self.model.actuator_gainprm[self._mus_a, :2] = np.stack([-self.pull_scale * a0, -self.pull_scale * a1], -1)
+        self.model.actuator_gainprm[self._mus_a, :2] = self._gain_rows(pressure)
         if self.config.muscle_friction == "coulomb":
             c = self.capstan
-            tension = np.maximum(a0 + a1 * self.data.ten_length[self._mus_t], 0.0)
+            tension = np.maximum(a0 + a1 * self.muscle_lengths().ravel(), 0.0)
             self.model.tendon_frictionloss[self._mus_t] = 0.5 * (1.0 / c - c) * tension
 
     def _gain_rows(self, pressure: np.ndarray) -> np.ndarray:
         """Affine gains (gainprm[0], gainprm[1]) of every muscle actuator, ``(..., 6 n, 2)``, at
         ``pressure`` ``(..., n, 2)`` Pa."""
         a0, a1 = self._eq10_terms(pressure)
+        a0 = a0 + a1 * self.muscle_route_offset  # the tendon is the route less 2L
         return np.stack([-self.pull_scale * a0, -self.pull_scale * a1], axis=-1)
+
+    def muscle_lengths(self) -> np.ndarray:
+        """Each muscle's 4/3 route length (2L plus its triangle's two threads), ``(n_units, 2, 6) float``, m."""
+        return (self.data.ten_length[self._mus_t] + self.muscle_route_offset).reshape(self.config.n_units, 2, 6)
 
     def _eq10_terms(self, pressure: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Eq. 10 as a0 + a1 l per muscle, ``(..., 6 n)`` each, at ``pressure`` ``(..., n, 2)`` Pa
@@ -567,7 +591,7 @@ class Robot:
             gap = self.pressure - target
             # mean of the exponential over the period, then its end value
             self._set_muscle_gains(target + gap * (tau / dt) * (1.0 - decay))
-            if self._spin_count % SPIN_EVERY == 0:
+            if self._spin_count % self._spin_every == 0:
                 self._hold_spin()
             self._spin_count += 1
             self.pressure = target + gap * decay
@@ -624,7 +648,7 @@ class Robot:
         prm, act = m.actuator_gainprm, self._mus_slice
         for i in range(len(v)):
             prm[act, :2] = rows[i]
-            if self._spin_count % SPIN_EVERY == 0:
+            if self._spin_count % self._spin_every == 0:
                 self._hold_spin()
             self._spin_count += 1
             mujoco.mj_step(m, d, nstep=k)

@@ -21,7 +21,7 @@ def test_rest_thread_lengths_and_topology():
     np.testing.assert_allclose(t6.strut_lengths(rb.node_positions()[0]), GEOMETRY.strut_length, atol=1e-9)
     # muscle tendon length = 2L + the two threads of its triangle, as in the static model
     X = rb.node_positions()[0]
-    np.testing.assert_allclose(rb.data.ten_length[rb.idx.muscle_tendons[0, 0]], t6.muscle_route_lengths(X, 1), atol=1e-9)
+    np.testing.assert_allclose(rb.muscle_lengths()[0, 0], t6.muscle_route_lengths(X, 1), atol=1e-9)
 
 
 def _site_force_to_qfrc(model, data, site_a, site_b, tension):
@@ -59,7 +59,7 @@ def test_forces_equal_material_laws(muscle_friction):
     assert np.max(np.abs(dx * (k1 + dx * (k2 + dx * k3)) - rubber.force(grid))) < 0.01 * rubber.max_load
     # muscles: Eq. 10 at the current pressure; the bend friction is Coulomb along the muscle, so
     # the structure feels c T while it shortens and T / c while it is pulled out
-    lm = rb.data.ten_length[rb.idx.muscle_tendons[0]]
+    lm = rb.muscle_lengths()[0]
     law = mats.muscle.force(lm, rb.muscle_rest_length, rb.pressure[0][:, None])
     assert rb.pressure[0, 1] > 0.3 * MPA
     np.testing.assert_allclose(rb.muscle_tensions()[0], law, rtol=0.01, atol=1e-3)
