@@ -150,8 +150,10 @@ class GenerateConfig:
             raise ConfigError(f"six_bumpers must be a probability, got {self.six_bumpers!r}")
         if not (isinstance(self.max_attempts, int) and 1 <= self.max_attempts <= 100):
             raise ConfigError(f"max_attempts must be 1-100, got {self.max_attempts!r}")
-        if self.rate * 0.005 > 1.0:
-            raise ConfigError(f"rate {self.rate} Hz is faster than the 5 ms control period")
+        periods = 1.0 / (self.rate * RobotConfig().control_dt)
+        if abs(periods - round(periods)) > 1e-6 or round(periods) < 1:
+            raise ConfigError(f"rate {self.rate} Hz must be a whole number of {1000 * RobotConfig().control_dt:.3g} ms "
+                              f"control periods per frame (e.g. 50 or 10 Hz)")
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)

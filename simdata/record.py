@@ -87,6 +87,10 @@ def record(world, schedule: Schedule, config: RobotConfig = RobotConfig(), *, du
     Episode
         Raises :class:`simdata.sim.SimulationDiverged` (or ``PlacementError``) on failure.
     """
+    periods = 1.0 / (rate * config.control_dt)
+    if abs(periods - round(periods)) > 1e-6 or round(periods) < 1:
+        raise ValueError(f"rate {rate} Hz is not a whole number of {1000 * config.control_dt:.3g} ms control periods "
+                         f"per frame (e.g. 50 or 10 Hz)")
     thread_model, imu = sensor_model(sensor), imu_model(sensor)
     if rng is None:
         rng = np.random.default_rng(0) if sensor == "clean" else None
