@@ -112,4 +112,172 @@ def score(p: np.ndarray, truth: np.ndarray, rate: float, threshold: float = 0.5)
             "missed_onsets": missed / n if n else float("nan"), "n_onsets": n}
 
 
-__all__ = ["SettleDetector", "valve_detector", "score"]
+
+
+# --------------------------------------------------------------------------- the learned detector
+
+N_FEATURES = 52
+"""Per unit and frame: valves (2), time since the grip command (1), settle speed (1), readings (24),
+reading slopes (24)."""
+_L0, _L1 = 0.05, 0.13  # the thread sensor's range, m (simdata.sensors defaults)
+
+
+def features(readings: np.ndarray, valves: np.ndarray, rate: float, window: float = 0.2) -> np.ndarray:
+    """Causal features of every unit and frame, ``(T, U, 52) float32`` (see :data:`N_FEATURES`)."""
+    r = np.asarray(readings, dtype=float)
+    v = np.asarray(valves, dtype=float)
+    T = r.shape[0]
+    on = (v[..., 0] > 0.5) & ~(v[..., 1] > 0.5)
+    since = np.zeros(on.shape)
+    for k in range(1, T):
+        since[k] = np.where(on[k], since[k - 1] + 1.0 / rate, 0.0)
+    n = max(3, int(round(window * rate)))
+    x = np.arange(n) - (n - 1) / 2.0
+    slope = np.zeros(r.shape)
+    if T >= n:
+        slope[n - 1:] = np.lib.stride_tricks.sliding_window_view(r, n, axis=0) @ (x / (x @ x) * rate)
+    speed = np.sqrt(np.mean(slope ** 2, axis=-1))
+    return np.concatenate([v, np.minimum(since, 3.0)[..., None], 10.0 * speed[..., None],
+                           (r - _L0) / (_L1 - _L0), 10.0 * slope], axis=-1).astype(np.float32)
+
+
+class LearnedDetector:
+    """A small MLP on :func:`features` (shared over units), trained on ``contact_truth/bilateral``.
+
+    Load a trained one with :meth:`load`; train with :func:`train_detector`.
+    """
+
+    def __init__(self, hidden: int = 32, seed: int = 0):
+        import torch
+
+        g = torch.Generator().manual_seed(seed)
+        self.hidden = hidden
+        self.net = torch.nn.Sequential(torch.nn.Linear(N_FEATURES, hidden), torch.nn.ReLU(),
+                                       torch.nn.Linear(hidden, hidden), torch.nn.ReLU(), torch.nn.Linear(hidden, 1))
+        for p in self.net.parameters():  # seeded initialisation, no global RNG
+            with torch.no_grad():
+                p.copy_((torch.rand(p.shape, generator=g) * 2 - 1) / np.sqrt(p.shape[-1]))
+        self.mean = np.zeros(N_FEATURES, np.float32)
+        self.std = np.ones(N_FEATURES, np.float32)
+
+    def __call__(self, readings: np.ndarray, valves: np.ndarray, rate: float) -> np.ndarray:
+        import torch
+
+        f = (features(readings, valves, rate) - self.mean) / self.std
+        with torch.no_grad():
+            return torch.sigmoid(self.net(torch.from_numpy(f))[..., 0]).numpy().astype(np.float64)
+
+    def save(self, directory, extra: dict | None = None):
+        """``detector.safetensors`` + ``detector.json`` (no pickle)."""
+        from pathlib import Path
+
+        from safetensors.torch import save as st_save
+
+        import torch
+        from simdata.io import write_bytes_atomic, write_json_atomic
+
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        tensors = {k: v.detach().contiguous() for k, v in self.net.state_dict().items()}
+        tensors["mean"], tensors["std"] = torch.from_numpy(self.mean), torch.from_numpy(self.std)
+        blob = st_save(tensors)
+        write_bytes_atomic(d / "detector.safetensors", blob)
+        import hashlib
+
+        write_json_atomic(d / "detector.json", {"format": "contact-detector", "version": 1, "hidden": self.hidden,
+                                                "n_features": N_FEATURES, "sha256": hashlib.sha256(blob).hexdigest(),
+                                                "extra": extra or {}})
+        return d
+
+    @classmethod
+    def load(cls, directory) -> "LearnedDetector":
+        """Load a saved detector; ``ValueError`` with one line naming the file if it is unusable."""
+        from pathlib import Path
+
+        from safetensors.torch import load as st_load
+
+        from simdata.io import read_json, read_verified
+
+        d = Path(directory)
+        meta = read_json(d / "detector.json", "contact detector")
+        if meta.get("format") != "contact-detector" or meta.get("n_features") != N_FEATURES:
+            raise ValueError(f"{d / 'detector.json'}: not a contact detector of this version")
+        blob = read_verified(d / "detector.safetensors", meta.get("sha256"), ValueError, "weights")
+        try:
+            t = st_load(blob)
+            det = cls(hidden=int(meta["hidden"]))
+            det.mean, det.std = t.pop("mean").numpy(), t.pop("std").numpy()
+            det.net.load_state_dict(t)
+        except Exception as exc:  # noqa: BLE001 -- any malformed file is one line
+            raise ValueError(f"{d / 'detector.safetensors'}: unusable ({type(exc).__name__}: {exc})".splitlines()[0]) from None
+        det.meta = meta
+        return det
+
+
+def train_detector(data, out, epochs: int = 30, seed: int = 0, max_frames: int = 400_000) -> dict:
+    """Train a :class:`LearnedDetector` on a dataset's train split, select on val; save it into ``out``.
+
+    Returns
+    -------
+    dict
+        Scores (:func:`score`) of the learned, settle and valve detectors on the val split.
+    """
+    import torch
+
+    from simdata import dataset
+
+    ds = dataset.Dataset(data)
+    rate = ds.rate_hz
+    keys = ["thread/reading", "valves", "contact_truth/bilateral"]
+
+    def split(name):
+        X, Y, eps = [], [], []
+        for e in ds.episodes(name):
+            a = ds.load(e["index"], keys)
+            X.append(features(a["thread/reading"], a["valves"], rate).reshape(-1, N_FEATURES))
+            Y.append(a["contact_truth/bilateral"].reshape(-1).astype(np.float32))
+            eps.append(a)
+        return (np.concatenate(X), np.concatenate(Y), eps) if X else (None, None, [])
+
+    Xtr, Ytr, _ = split("train")
+    Xva, Yva, val_eps = split("val")
+    if Xtr is None or not val_eps:
+        raise ValueError(f"{data}: needs train and val episodes to train a contact detector")
+    rng = np.random.default_rng(seed)
+    if len(Xtr) > max_frames:
+        keep = rng.choice(len(Xtr), max_frames, replace=False)
+        Xtr, Ytr = Xtr[keep], Ytr[keep]
+    det = LearnedDetector(seed=seed)
+    det.mean, det.std = Xtr.mean(axis=0), Xtr.std(axis=0) + 1e-6
+    xt = torch.from_numpy((Xtr - det.mean) / det.std)
+    yt = torch.from_numpy(Ytr)
+    xv = torch.from_numpy((Xva - det.mean) / det.std)
+    opt = torch.optim.Adam(det.net.parameters(), lr=2e-3)
+    lossf = torch.nn.BCEWithLogitsLoss()
+    best, best_state = np.inf, None
+    g = torch.Generator().manual_seed(seed)
+    for _ in range(epochs):
+        perm = torch.randperm(len(xt), generator=g)
+        for i in range(0, len(xt), 4096):
+            idx = perm[i:i + 4096]
+            opt.zero_grad()
+            loss = lossf(det.net(xt[idx])[:, 0], yt[idx])
+            loss.backward()
+            opt.step()
+        with torch.no_grad():
+            v = float(lossf(det.net(xv)[:, 0], torch.from_numpy(Yva)))
+        if v < best:
+            best, best_state = v, {k: t.clone() for k, t in det.net.state_dict().items()}
+    det.net.load_state_dict(best_state)
+    scores = {}
+    for name, d in (("learned", det), ("settle", SettleDetector()), ("valves", valve_detector)):
+        per = [score(d(a["thread/reading"], a["valves"], rate), a["contact_truth/bilateral"].astype(bool), rate)
+               for a in val_eps]
+        scores[name] = {k: float(np.nanmean([p[k] for p in per])) for k in ("precision", "recall", "f1",
+                                                                              "onset_delay_s", "missed_onsets")}
+    det.save(out, extra={"data": str(data), "val_bce": best, "val_scores": scores, "epochs": epochs, "seed": seed,
+                         "train_frames": int(len(Xtr))})
+    return scores
+
+
+__all__ = ["SettleDetector", "valve_detector", "score", "features", "LearnedDetector", "train_detector", "N_FEATURES"]
