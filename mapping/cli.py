@@ -102,6 +102,23 @@ def _benchmark(args) -> int:
     return 0
 
 
+def _contact_train(args) -> int:
+    from simdata.dataset import DatasetError
+
+    from .contact_detect import train_detector
+
+    try:
+        scores = train_detector(args.data, args.out, epochs=args.epochs, seed=args.seed)
+    except (DatasetError, ValueError) as exc:
+        print(f"mapping contact-train: error: {exc}", file=sys.stderr)
+        return 2
+    for name, s in scores.items():
+        print(f"{name:8s} val precision {s['precision']:.3f} recall {s['recall']:.3f} f1 {s['f1']:.3f} "
+              f"onset delay {s['onset_delay_s']:.3f} s")
+    print(f"wrote {args.out}")
+    return 0
+
+
 def _report(args) -> int:
     from .explore import ExploreError, load_run
     from .report import write_report
@@ -151,6 +168,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", default="local", help="local or ray")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_benchmark)
+    p = sub.add_parser("contact-train", help="train the learned contact detector on a dataset's contact truth")
+    p.add_argument("--data", type=Path, required=True)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--epochs", type=int, default=25)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_contact_train)
     p = sub.add_parser("report", help="compare several explore runs in one page")
     p.add_argument("dirs", nargs="+", help="explore output folders")
     p.add_argument("--out", type=Path, help="where to write comparison.html (default: beside the first run)")

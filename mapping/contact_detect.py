@@ -214,6 +214,15 @@ class LearnedDetector:
         return det
 
 
+DEFAULT_DETECTOR_DIR = __import__("pathlib").Path(__file__).resolve().parent / "contact_model"
+"""The shipped learned detector (trained by :func:`train_detector`; its ``detector.json`` says on what)."""
+
+
+def load_default_detector() -> LearnedDetector:
+    """The shipped :class:`LearnedDetector`."""
+    return LearnedDetector.load(DEFAULT_DETECTOR_DIR)
+
+
 def train_detector(data, out, epochs: int = 30, seed: int = 0, max_frames: int = 400_000) -> dict:
     """Train a :class:`LearnedDetector` on a dataset's train split, select on val; save it into ``out``.
 
@@ -280,4 +289,5 @@ def train_detector(data, out, epochs: int = 30, seed: int = 0, max_frames: int =
     return scores
 
 
-__all__ = ["SettleDetector", "valve_detector", "score", "features", "LearnedDetector", "train_detector", "N_FEATURES"]
+__all__ = ["SettleDetector", "valve_detector", "score", "features", "LearnedDetector", "train_detector", "N_FEATURES",
+           "load_default_detector", "DEFAULT_DETECTOR_DIR"]

@@ -132,7 +132,7 @@ EXPLORE_HELP = {
     "mode": "estimated or oracle", "model": "recogniser run or model folder (default: the shipped model)",
     "period": "gait ΔT, s", "delay": "gait Δt, s", "rate": "sensor rate, Hz", "sensor": "clean, default or harsh",
     "video": "write explore.mp4", "odometry": "odometry variant: lsq, longest or nearest (mapping.odometry.ANCHORS)",
-    "grip": "grip from the valves or from the settle contact detector: valves or settle",
+    "grip": "grip source: valves, settle (detector) or learned (the shipped learned detector)",
     "sensors": "all (threads, valves, IMU) or touch (threads and valves)",
 }
 """Help text of the ``mapping explore`` flags (the flags themselves come from :class:`ExploreConfig`)."""
@@ -353,11 +353,12 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     T = len(rec["time"])
     cycle = max(1, int(round(5 * period * rate)))
     traj_true = _cycle_mean(rec["nodes"].reshape(T, -1, 3).mean(axis=1), cycle)
-    from mapping.contact_detect import SettleDetector, score as score_detection
+    from mapping.contact_detect import SettleDetector, load_default_detector, score as score_detection
 
     valve_grip = O.grip_from_valves(rec["valves"])
     settle_grip = SettleDetector()(rec["readings"], rec["valves"], rate) > 0.5
-    grip = settle_grip if grip_source == "settle" else valve_grip
+    learned_grip = load_default_detector()(rec["readings"], rec["valves"], rate) > 0.5
+    grip = {"valves": valve_grip, "settle": settle_grip, "learned": learned_grip}[grip_source]
     truth_grip = rec["contact_truth"]["bilateral"] > 0.5
 
     def odometry_of(shapes, g, imu):
@@ -422,17 +423,19 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     results["true_nodes"] = tn_run["metrics"]
     # today's chaining (valve grip, no IMU), then contact-gated, then + IMU tilt; true contact as oracle
     variants = {"": (valve_grip, False), "_settle": (settle_grip, False), "_settle_imu": (settle_grip, True),
+                "_learned": (learned_grip, False), "_learned_imu": (learned_grip, True),
                 "_truth_contact_imu": (truth_grip, True)}
     for suffix, (g, imu) in variants.items():
         results["odometry_true_shapes" + suffix] = E.M.score_trajectory(
             traj_of(odometry_of(rec["shapes_true"], g, imu)), traj_true)
     results["contact_detection"] = {name: score_detection(g.astype(float), truth_grip, rate)
-                                    for name, g in (("valves", valve_grip), ("settle", settle_grip))}
+                                    for name, g in (("valves", valve_grip), ("settle", settle_grip),
+                                                    ("learned", learned_grip))}
     if shapes_est is not None:
         err = np.linalg.norm(shapes_est - rec["shapes_true"], axis=-1)
         results["recognition"] = {"mean_mm": 1000 * float(err.mean()), "median_mm": 1000 * float(np.median(err)),
                                   "p95_mm": 1000 * float(np.percentile(err, 95))}
-        for suffix, (g, imu) in list(variants.items())[:3]:
+        for suffix, (g, imu) in list(variants.items())[:5]:
             results["odometry_estimated_shapes" + (suffix or "_valves")] = E.M.score_trajectory(
                 traj_of(odometry_of(shapes_est, g, imu)), traj_true)
         t_odo = time.perf_counter()

@@ -168,8 +168,9 @@ def chain_poses(shapes: np.ndarray, anchors: dict[int, tuple[np.ndarray, np.ndar
 
 
 ANCHORS = ("lsq", "longest", "nearest")
-GRIPS = ("valves", "settle")
-"""Where odometry reads grip from: the valve commands, or :class:`mapping.contact_detect.SettleDetector`."""
+GRIPS = ("valves", "settle", "learned")
+"""Where odometry reads grip from: the valve commands, :class:`mapping.contact_detect.SettleDetector`, or the
+shipped :class:`mapping.contact_detect.LearnedDetector`."""
 """The odometry variants (anchor rules) a run can select (``mapping explore/run --odometry``)."""
 
 

@@ -33,6 +33,27 @@ def test_settle_detector_beats_the_valves_against_the_truth(crawl):
     np.testing.assert_array_equal(p[:300], q)
 
 
+def test_shipped_learned_detector_loads_safely_and_beats_the_valves(crawl, tmp_path):
+    from mapping.contact_detect import DEFAULT_DETECTOR_DIR, LearnedDetector, load_default_detector
+
+    det = load_default_detector()
+    truth = crawl["contact_truth/bilateral"].astype(bool)
+    p = det(crawl["thread/reading"], crawl["valves"], 50.0)
+    assert p.shape == truth.shape and np.all((p >= 0) & (p <= 1))
+    learned = score(p, truth, 50.0)
+    valves = score(valve_detector(crawl["thread/reading"], crawl["valves"], 50.0), truth, 50.0)
+    assert learned["f1"] > valves["f1"] and learned["precision"] > valves["precision"]
+    # a tampered weights file is refused with one line naming it
+    bad = tmp_path / "det"
+    bad.mkdir()
+    (bad / "detector.json").write_bytes((DEFAULT_DETECTOR_DIR / "detector.json").read_bytes())
+    blob = bytearray((DEFAULT_DETECTOR_DIR / "detector.safetensors").read_bytes())
+    blob[-1] ^= 0xFF
+    (bad / "detector.safetensors").write_bytes(bytes(blob))
+    with pytest.raises(ValueError, match=r"detector\.safetensors: checksum mismatch"):
+        LearnedDetector.load(bad)
+
+
 def test_accelerometer_tilt_reduces_odometry_drift(crawl):
     shapes, R, t = crawl["nodes/unit"], crawl["pose/rotation"], crawl["pose/translation"]
     T = len(shapes)
