@@ -23,7 +23,7 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("bench", type=Path)
     ap.add_argument("out", type=Path)
-    ap.add_argument("--grip", default="settle")
+    ap.add_argument("--grip", default="learned")
     ap.add_argument("--sensors", default="all")
     a = ap.parse_args(argv)
     rows = []

@@ -114,7 +114,7 @@ class BenchmarkConfig:
     model: str | None = None
     video: bool = False
     odometry: str = "lsq"
-    grip: str = "settle"
+    grip: str = "learned"
     sensors: str = "all"
 
     def __post_init__(self):

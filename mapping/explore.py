@@ -84,7 +84,7 @@ class ExploreConfig:
     sensor: str = "default"
     video: bool = True
     odometry: str = "lsq"
-    grip: str = "settle"
+    grip: str = "learned"
     sensors: str = "all"
 
     def __post_init__(self):
@@ -291,7 +291,7 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
 
 
 def run(data, out, episodes=None, mode: str = "estimated", model: str | None = None,
-        progress: Callable[[str, float], None] | None = None, odometry: str = "lsq", grip: str = "settle",
+        progress: Callable[[str, float], None] | None = None, odometry: str = "lsq", grip: str = "learned",
         sensors: str = "all") -> list[dict]:
     """``mapping run``: map recorded episodes of the dataset ``data`` without simulating.
 
@@ -331,7 +331,7 @@ def run(data, out, episodes=None, mode: str = "estimated", model: str | None = N
 
 def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=None, timings: dict | None = None,
                 progress: Callable[[str, float], None] | None = None, odometry: str = "lsq",
-                grip_source: str = "settle", sensors: str = "all") -> dict:
+                grip_source: str = "learned", sensors: str = "all") -> dict:
     """Recognise, dead-reckon, map and score one recorded episode; write every artefact into ``out``."""
     from mapping import contacts as C
     from mapping import evaluate as E
