@@ -190,8 +190,7 @@ def imu_up(shapes: np.ndarray, accel: np.ndarray) -> np.ndarray:
         Unit vectors; at rest the specific force points up, and the robot's own accelerations
         are a few mm/s^2.
     """
-    from simdata.robot import IMU_STRUT
-    from simdata.t6 import STRUT_NAMES, STRUTS
+    from simdata.t6 import IMU_STRUT, STRUT_NAMES, STRUTS
 
     a, b = STRUTS[STRUT_NAMES.index(IMU_STRUT)]
     S = np.asarray(shapes, dtype=float)

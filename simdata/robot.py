@@ -44,8 +44,7 @@ VERTICAL_BUMPERS = t6.WAIST_NAMES
 MAX_MUSCLE_FORCE = 100.0  # N; only a clamp (Eq. 10 at 0.5 MPa is < 10 N over the working range)
 #: Period of the strut spin hold's torque update, s (a whole number of control periods).
 SPIN_PERIOD = 0.02
-#: The strut that carries each unit's IMU, at its midpoint (``docs/robot.md``, "IMU").
-IMU_STRUT = "A1"
+IMU_STRUT = t6.IMU_STRUT  # defined with the topology
 
 
 @dataclasses.dataclass(frozen=True)

@@ -57,6 +57,8 @@ TOP: tuple[int, ...] = tuple(NODE_INDEX[f"{x}2^2"] for x in LETTERS)
 """Indices of the top triangle (shared with the next unit's bottom triangle)."""
 BOTTOM: tuple[int, ...] = tuple(NODE_INDEX[f"{x}1^1"] for x in LETTERS)
 """Indices of the bottom triangle."""
+IMU_STRUT = "A1"
+"""The strut that carries each unit's IMU, at its midpoint (``docs/robot.md``, "Per-unit IMU")."""
 
 
 STRUTS: np.ndarray = np.array(

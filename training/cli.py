@@ -24,30 +24,28 @@ from .evaluate import _LABELS, LEVELS, evaluate
 from .train import train
 
 
+DIRECT_FIELDS = ("kind", "max_steps", "batch_size", "lr", "window", "stride", "burn_in", "warmup_steps",
+                 "eval_interval", "patience", "seed", "device", "threads", "num_workers")
+"""TrainConfig fields with a command-line flag of the same name."""
+
+
 def train_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="recog-train", description="Train a shape recogniser (ShapeLSTM or MLP baseline).")
     p.add_argument("--data", help="dataset directory (simdata format); overrides data: of the config")
     p.add_argument("--out", required=True, type=pathlib.Path, help="run directory")
     p.add_argument("--config", type=pathlib.Path, help="YAML/TOML/JSON TrainConfig (default: built-in defaults)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its newest checkpoint")
-    p.add_argument("--kind", choices=["lstm", "mlp"])
-    p.add_argument("--max-steps", type=int)
-    p.add_argument("--batch-size", type=int)
-    p.add_argument("--lr", type=float)
-    p.add_argument("--window", type=int)
-    p.add_argument("--stride", type=int)
-    p.add_argument("--burn-in", type=int, help="frames of each window left out of the loss")
-    p.add_argument("--warmup-steps", type=int)
+    from simdata.config import add_arguments
+
+    # TrainConfig's own fields: flags (and the defaults they show) come from the dataclass; None = not given
+    add_arguments(p, TrainConfig, include=DIRECT_FIELDS, unset=True,
+                  help={"burn_in": "frames of each window left out of the loss", "kind": "lstm or mlp",
+                        "threads": "torch threads (0: torch's default)", "num_workers": "threads reading episode files",
+                        "device": "auto, cpu or cuda"})
     p.add_argument("--hidden", type=int, help="model.hidden_size")
     p.add_argument("--layers", type=int, help="model.num_layers")
     p.add_argument("--neighbour-valves", action=argparse.BooleanOptionalAction, default=None,
                    help="model.neighbour_valves")
-    p.add_argument("--eval-interval", type=int)
-    p.add_argument("--patience", type=int)
-    p.add_argument("--seed", type=int)
-    p.add_argument("--device", choices=["auto", "cpu", "cuda"])
-    p.add_argument("--threads", type=int, help="torch threads (0: torch's default)")
-    p.add_argument("--num-workers", type=int, help="threads reading episode files")
     p.add_argument("--time-limit", type=float, dest="time_limit_s", help="stop after this many seconds of training")
     p.add_argument("--stop-after", type=int, help="stop after this step with a checkpoint (schedule unchanged)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -58,11 +56,8 @@ def train_parser() -> argparse.ArgumentParser:
 def config_from_args(args) -> TrainConfig:
     """The config of a command line: file (or the saved one on --resume, or defaults) + overrides."""
     model = {"hidden_size": args.hidden, "num_layers": args.layers, "neighbour_valves": args.neighbour_valves}
-    overrides = {"data": args.data, "kind": args.kind, "max_steps": args.max_steps, "batch_size": args.batch_size,
-                 "lr": args.lr, "window": args.window, "stride": args.stride, "burn_in": args.burn_in,
-                 "warmup_steps": args.warmup_steps, "eval_interval": args.eval_interval,
-                 "patience": args.patience, "seed": args.seed, "device": args.device, "threads": args.threads,
-                 "num_workers": args.num_workers, "time_limit_s": args.time_limit_s,
+    overrides = {"data": args.data, "time_limit_s": args.time_limit_s,
+                 **{k: getattr(args, k) for k in DIRECT_FIELDS},
                  "model": {k: v for k, v in model.items() if v is not None} or None}
     if args.config:
         return TrainConfig.from_file(args.config, **overrides)
