@@ -327,6 +327,8 @@ def _odometry_lsq(shapes, grip, R0, t0, contact_nodes, up=None, tilt_gain=0.2) -
     """
     T, U = shapes.shape[:2]
     contact = np.arange(12) if contact_nodes is None else np.asarray(contact_nodes, dtype=np.int64)
+    Rl, tl = _local_chain(shapes)  # the body's configuration at every step, in unit 0's frame
+    local = frames.to_world(shapes, Rl, tl)
     R = np.zeros((T, U, 3, 3))
     t = np.zeros((T, U, 3))
     R[0], t[0] = np.asarray(R0, dtype=float), np.asarray(t0, dtype=float)
@@ -334,25 +336,38 @@ def _odometry_lsq(shapes, grip, R0, t0, contact_nodes, up=None, tilt_gain=0.2) -
     anchors_out = np.full(T, -1, dtype=np.int64)
     held_out = np.zeros(T, dtype=bool)
     for k in range(1, T):
-        Rl, tl = chain_poses(shapes[k], {0: (np.eye(3), np.zeros(3))})
-        local = frames.to_world(shapes[k], Rl, tl)
         held = grip[k] & grip[k - 1]
         units = np.flatnonzero(held) if held.any() else np.arange(U)
-        src = local[units][:, contact].reshape(-1, 3)
-        dst = world_prev[units][:, contact].reshape(-1, 3)
-        G, g = kabsch(src, dst)
-        R[k] = np.einsum("ij,ujk->uik", G, Rl)
-        t[k] = tl @ G.T + g
+        G, g = kabsch(local[k][units][:, contact].reshape(-1, 3), world_prev[units][:, contact].reshape(-1, 3))
+        R[k] = G @ Rl[k]
+        t[k] = tl[k] @ G.T + g
         if up is not None:  # accelerometer: turn the body about its centroid toward the measured tilt
             C = _tilt_correction(R[k], up[k], tilt_gain)
             c = t[k].mean(axis=0)
-            R[k] = np.einsum("ij,ujk->uik", C, R[k])
+            R[k] = C @ R[k]
             t[k] = (t[k] - c) @ C.T + c
         world_prev = frames.to_world(shapes[k], R[k], t[k])
         held_out[k] = bool(held.any())
         anchors_out[k] = int(units[0])
     nodes = frames.to_world(shapes, R, t)
     return OdometryResult(R=R, t=t, nodes=nodes, anchor=anchors_out, held=held_out)
+
+
+def _local_chain(shapes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Poses of every unit with unit 0 at the identity, for all steps at once: ``(T, U, 3, 3)``, ``(T, U, 3)``.
+
+    Unit k+1 is the rigid fit of its bottom-triangle shape nodes onto unit k's top nodes (exact
+    for consistent shapes), as in :func:`chain_poses`, batched over time.
+    """
+    T, U = shapes.shape[:2]
+    R = np.zeros((T, U, 3, 3))
+    t = np.zeros((T, U, 3))
+    R[:, 0] = np.eye(3)
+    w = shapes[:, 0]
+    for k in range(1, U):
+        R[:, k], t[:, k] = frames.rigid_fit(shapes[:, k][:, _BOTTOM], w[:, _TOP])
+        w = frames.to_world(shapes[:, k], R[:, k], t[:, k])
+    return R, t
 
 
 def robot_centroid(nodes: np.ndarray) -> np.ndarray:
