@@ -400,6 +400,8 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     stage_s = {}
 
     def score(name, cloud, traj_est):
+        if progress:
+            progress(f"map and score: {name}", 0.0)
         t_start = time.perf_counter()
         mesh, tube = reconstruct(cloud, traj_est)
         run = E.evaluate_run(name, world, mesh, points=cloud.points, traj_est=traj_est, traj_true=traj_true,
@@ -425,6 +427,8 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     variants = {"": (valve_grip, False), "_settle": (settle_grip, False), "_settle_imu": (settle_grip, True),
                 "_learned": (learned_grip, False), "_learned_imu": (learned_grip, True),
                 "_truth_contact_imu": (truth_grip, True)}
+    if progress:
+        progress("odometry variants", 0.0)
     for suffix, (g, imu) in variants.items():
         results["odometry_true_shapes" + suffix] = E.M.score_trajectory(
             traj_of(odometry_of(rec["shapes_true"], g, imu)), traj_true)
@@ -472,6 +476,8 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
                                                      + timings.get("odometry_s", 0.0))
                       / max(metrics_progress(world, traj_true), 1e-6)},
     }
+    if progress:
+        progress("write meshes and report", 0.0)
     RC.export_mesh(head_mesh, out / "reconstruction_poisson.ply")
     RC.export_mesh(head_tube.get("recon") or head_mesh, out / "reconstruction_tube.ply")
     RC.export_mesh(head["truth"], out / "truth_crop.ply")
