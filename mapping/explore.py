@@ -530,7 +530,8 @@ def _si_to_mm(d):
     for k, v in d.items():
         if isinstance(v, dict):
             out[k] = _si_to_mm(v)
-        elif k.endswith("_mm") or "pct" in k or "fscore" in k or "precision" in k or "recall" in k:
+        elif (k.endswith(("_mm", "_s")) or "pct" in k or "fscore" in k or k in ("precision", "recall", "f1", "missed_onsets")
+              or "precision" in k or "recall" in k):
             out[k] = v
         elif isinstance(v, float):
             out[k + "_mm"] = 1000 * v
