@@ -159,3 +159,17 @@ def test_imu_model_noise_bias_and_quantisation():
     np.testing.assert_array_equal(g, g2)
     with pytest.raises(ValueError, match="finite"):
         imu.apply(np.full((2, 1, 3), np.nan), np.zeros((2, 1, 3)), rate, np.random.default_rng(0))
+
+
+def test_default_sensor_levels_are_at_or_above_the_floor():
+    """The defaults a reviewer relies on: lowering any below the documented floor must fail here."""
+    from simdata.params import MM
+    from simdata.sensors import imu_model
+
+    d = sensor_model("default")
+    assert d.noise >= 0.3 * MM and d.hysteresis >= 0.015 and d.drift_per_minute >= 0.5 * MM
+    assert 0 < d.bits <= 10  # at most a 10-bit ADC
+    imu = imu_model("default")
+    deg = np.pi / 180
+    assert imu.gyro_noise_density >= 0.007 * deg and imu.accel_noise_density >= 160e-6 * 9.80665
+    assert imu.gyro_bias >= 0.2 * deg and imu.accel_bias >= 10e-3 * 9.80665 and 0 < imu.bits <= 16

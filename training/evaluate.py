@@ -15,7 +15,7 @@ preceded by ``geo_burn_in`` (25) unscored frames that it streams from the rest s
 methods; ``all_frames`` has the learned models over every frame.  Slack threads are rare, so the
 slack comparison adds segments ending at slack frames (up to ``geo_slack_frames``, 300).
 
-A thread is slack in a frame when its reading is within 0.5 mm of the natural length 0.05 m.
+A thread is slack in a frame when its true length is at or below the natural length 0.05 m.
 The sensor sweep re-applies ``simdata.sensors`` levels (clean / default / harsh) to the TRUE
 lengths ``thread/length`` of the split with seeded noise (``default_rng([seed, episode, level])``)
 and evaluates every method on each; ``recorded`` is the split's own readings.
@@ -53,8 +53,6 @@ from .data import SplitData, load_split
 
 log = logging.getLogger(__name__)
 
-SLACK_TOL = 0.5e-3
-"""A reading within this distance of the natural length means a slack thread, m."""
 LEVELS = tuple(SENSOR_LEVELS)
 QUICK_MLP = {"kind": "mlp", "model": {"hidden_size": 256, "num_layers": 2}, "window": 20, "stride": 10,
              "burn_in": 0, "batch_size": 64, "lr": 2e-3, "min_lr": 1e-4, "warmup_steps": 100, "max_steps": 1500,
@@ -102,9 +100,13 @@ def summarise(err) -> dict:
             "max_mm": float(e.max()), "n": int(e.size)}
 
 
-def slack_counts(readings: np.ndarray, l0: float = GEOMETRY.natural_length) -> np.ndarray:
-    """(N, U, 24) readings, m -> (N, U) number of slack threads (reading within 0.5 mm of l0)."""
-    return np.count_nonzero(np.abs(np.asarray(readings, np.float64) - l0) <= SLACK_TOL, axis=-1)
+def slack_counts(lengths: np.ndarray, l0: float = GEOMETRY.natural_length) -> np.ndarray:
+    """(N, U, 24) TRUE thread lengths, m -> (N, U) number of slack threads (length at or below l0).
+
+    From the true lengths, not the readings: sensor noise puts a taut thread 0.3 mm above l0
+    within any reading tolerance of l0 most of the time.
+    """
+    return np.count_nonzero(np.asarray(lengths, np.float64) <= l0, axis=-1)
 
 
 # ============================================================================ geometric subsample
@@ -325,7 +327,7 @@ def evaluate(model_path, data, out, *, split: str = "test", max_frames: int | No
     scored = np.zeros(N, bool)
     for e, s, b in segs:
         scored[data_split.starts[e] + s:data_split.starts[e] + b] = True
-    slack_n = slack_counts(data_split.readings)  # (N, U)
+    slack_n = slack_counts(data_split.lengths)  # (N, U), from the true lengths
     slack_segs = slack_segments(slack_n.any(axis=1), data_split, scored, geo_slack_frames) if geo_frames else []
 
     results: dict[str, dict] = {}
@@ -378,7 +380,7 @@ def evaluate(model_path, data, out, *, split: str = "test", max_frames: int | No
     slack_unit = slack_n > 0
     geo_frames_mask = np.isfinite(rec["geometric"][:, 0, 0]) if geo_frames else np.ones(N, bool)
     doc["slack"] = {
-        "tolerance_mm": SLACK_TOL * 1e3,
+        "rule": "true length <= natural length",
         "fraction_unit_frames_with_slack": float(slack_unit.mean()),
         "fraction_threads_slack": float(slack_n.sum() / (N * U * 24)),
         "with_slack": {**table(geo_frames_mask, rec, slack_unit),
