@@ -43,23 +43,39 @@ class SettleDetector:
     window: float = 0.2
 
     def __call__(self, readings: np.ndarray, valves: np.ndarray, rate: float) -> np.ndarray:
-        r = np.asarray(readings, dtype=float)
-        v = np.asarray(valves, dtype=float)
-        T = r.shape[0]
-        on = (v[..., 0] > 0.5) & ~(v[..., 1] > 0.5)
-        since = np.zeros(on.shape)
-        for k in range(1, T):
-            since[k] = np.where(on[k], since[k - 1] + 1.0 / rate, 0.0)
-        n = max(3, int(round(self.window * rate)))
-        x = np.arange(n) - (n - 1) / 2.0
-        kernel = x / (x @ x) * rate
-        slope = np.zeros(r.shape)
-        if T >= n:  # causal: frame k uses frames k-n+1 .. k
-            win = np.lib.stride_tricks.sliding_window_view(r, n, axis=0)  # (T-n+1, U, 24, n)
-            slope[n - 1:] = win @ kernel
-        speed = np.sqrt(np.mean(slope ** 2, axis=-1))
-        speed[: n - 1] = np.inf
+        on, since, _, speed = _grip_timing_and_slope(readings, valves, rate, self.window)
         return (on & (since >= self.min_on) & (speed < self.max_speed)).astype(float)
+
+
+def _grip_timing_and_slope(readings, valves, rate: float, window: float):
+    """Causal cues shared by the detectors.
+
+    Returns
+    -------
+    on : (T, U) bool
+        Pattern 1 on and Pattern 2 off.
+    since : (T, U) float
+        Time since the grip command began, s (0 while off).
+    slope : (T, U, 24) float
+        Least-squares slope of each reading over the last ``window`` s (frame k uses k-n+1..k), m/s.
+    speed : (T, U) float
+        Its rms over the 24 threads (inf until a full window exists), m/s.
+    """
+    r = np.asarray(readings, dtype=float)
+    v = np.asarray(valves, dtype=float)
+    T = r.shape[0]
+    on = (v[..., 0] > 0.5) & ~(v[..., 1] > 0.5)
+    since = np.zeros(on.shape)
+    for k in range(1, T):
+        since[k] = np.where(on[k], since[k - 1] + 1.0 / rate, 0.0)
+    n = max(3, int(round(window * rate)))
+    x = np.arange(n) - (n - 1) / 2.0
+    slope = np.zeros(r.shape)
+    if T >= n:
+        slope[n - 1:] = np.lib.stride_tricks.sliding_window_view(r, n, axis=0) @ (x / (x @ x) * rate)
+    speed = np.sqrt(np.mean(slope ** 2, axis=-1))
+    speed[: n - 1] = np.inf
+    return on, since, slope, speed
 
 
 def valve_detector(readings: np.ndarray, valves: np.ndarray, rate: float) -> np.ndarray:
@@ -124,19 +140,10 @@ _L0, _L1 = 0.05, 0.13  # the thread sensor's range, m (simdata.sensors defaults)
 
 def features(readings: np.ndarray, valves: np.ndarray, rate: float, window: float = 0.2) -> np.ndarray:
     """Causal features of every unit and frame, ``(T, U, 52) float32`` (see :data:`N_FEATURES`)."""
-    r = np.asarray(readings, dtype=float)
+    _, since, slope, speed = _grip_timing_and_slope(readings, valves, rate, window)
+    speed = np.where(np.isfinite(speed), speed, 0.0)  # the learned model was trained with 0 before a full window
     v = np.asarray(valves, dtype=float)
-    T = r.shape[0]
-    on = (v[..., 0] > 0.5) & ~(v[..., 1] > 0.5)
-    since = np.zeros(on.shape)
-    for k in range(1, T):
-        since[k] = np.where(on[k], since[k - 1] + 1.0 / rate, 0.0)
-    n = max(3, int(round(window * rate)))
-    x = np.arange(n) - (n - 1) / 2.0
-    slope = np.zeros(r.shape)
-    if T >= n:
-        slope[n - 1:] = np.lib.stride_tricks.sliding_window_view(r, n, axis=0) @ (x / (x @ x) * rate)
-    speed = np.sqrt(np.mean(slope ** 2, axis=-1))
+    r = np.asarray(readings, dtype=float)
     return np.concatenate([v, np.minimum(since, 3.0)[..., None], 10.0 * speed[..., None],
                            (r - _L0) / (_L1 - _L0), 10.0 * slope], axis=-1).astype(np.float32)
 

@@ -590,14 +590,12 @@ def _one_line(exc: BaseException) -> str:
 
 def read_json(path: pathlib.Path, error: type[Exception] = ModelError):
     """The JSON content of ``path``; a missing, unreadable or malformed file raises ``error`` in one line."""
+    from simdata.io import read_json as _read
+
     try:
-        return json.loads(pathlib.Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise error(f"{path}: file missing") from None
-    except json.JSONDecodeError as exc:
-        raise error(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise error(f"{path}: cannot be read ({_one_line(exc)})") from None
+        return _read(path, "model metadata")
+    except ValueError as exc:
+        raise error(str(exc)) from None
 
 
 def _atomic_write(path: pathlib.Path, data: bytes) -> None:

@@ -70,7 +70,7 @@ def read_json(path, what: str = "JSON file") -> dict:
     except FileNotFoundError:
         raise ValueError(f"{path}: not found ({what})") from None
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: corrupt JSON ({exc.msg} at line {exc.lineno}; {what})") from None
+        raise ValueError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}; {what})") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path}: cannot read ({type(exc).__name__}: {str(exc).splitlines()[0]}; {what})") from None
 

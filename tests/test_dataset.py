@@ -173,7 +173,7 @@ def test_info_errors(tmp_path):
     with pytest.raises(DatasetError, match="info.json: not found"):
         Dataset(tmp_path)
     (tmp_path / "info.json").write_text("{not json")
-    with pytest.raises(DatasetError, match="corrupt JSON"):
+    with pytest.raises(DatasetError, match="not valid JSON"):
         load_info(tmp_path)
     (tmp_path / "info.json").unlink()
     info = make(tmp_path, n=1)
