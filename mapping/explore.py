@@ -488,6 +488,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
                         **{f"profile_{k}": np.asarray(v) for k, v in prof.items()})
     _write_json(out / "metrics.json", metrics)
     head["metrics"] = {**head["metrics"], "mode": mode}
+    head["anchoring"] = {"time": rec["time"], "valves": valve_grip, "detected": grip, "truth": truth_grip}
     write_report(out, [head], title=f"Mapping by touch: {world_name} seed {seed} ({mode})")
     return metrics
 

@@ -27,6 +27,9 @@ A *run* is a ``dict``; every key but ``name`` is optional and a missing one skip
     Estimated and true trajectory (e.g. robot centroid), m.
 ``profile`` : dict
     ``s_true`` (n,), ``radius_true`` (n,), ``s_est`` (m,), ``radius_est`` (m,), m.
+``anchoring`` : dict
+    ``time`` (T,) s and ``valves``, ``detected``, ``truth`` (T, U) bool: per unit the grip command,
+    the contact detector's anchoring and the true bilateral contact.
 
 When the page has drawn every figure it sets ``window.__reportReady = true`` (the browser test
 waits for it).
@@ -249,6 +252,37 @@ def figure_profile(run: dict):
     return fig
 
 
+def figure_anchoring(run: dict):
+    """Plotly figure: per unit over time, the grip command, the detected anchoring and the true contact.
+
+    ``run["anchoring"]`` = ``{"time" (T,), "valves" (T, U) bool, "detected" (T, U) bool,
+    "truth" (T, U) bool}``; each unit gets three stacked lanes.
+
+    Returns
+    -------
+    plotly.graph_objects.Figure or None
+    """
+    import plotly.graph_objects as go
+
+    a = run.get("anchoring")
+    if not a:
+        return None
+    t = np.asarray(a["time"], dtype=float)
+    step = max(1, len(t) // 2000)  # at most ~2000 columns per lane keeps the page small
+    lanes, labels = [], []
+    U = np.asarray(a["valves"]).shape[1]
+    for u in range(U):
+        for key, lab in (("valves", "commanded"), ("detected", "detected"), ("truth", "true contact")):
+            lanes.append(np.asarray(a[key])[::step, u].astype(float))
+            labels.append(f"unit {u}: {lab}")
+    fig = go.Figure(go.Heatmap(z=np.array(lanes), x=t[::step], y=labels, colorscale=[[0, "#f4f4f4"], [1, "#1f5fa8"]],
+                               showscale=False, zmin=0, zmax=1))
+    fig.update_layout(height=60 + 18 * len(labels), width=1000, margin=dict(l=140, r=20, t=40, b=40),
+                      title=dict(text="anchoring per unit: grip command, detected anchoring, true contact"),
+                      xaxis_title="time (s)")
+    return fig
+
+
 # ----------------------------------------------------------------------------- page
 
 
@@ -328,6 +362,7 @@ def write_report(out_dir: str | pathlib.Path, runs: list[dict], title: str = "Ma
         add(figure_3d(run, max_faces), f"run{n}-3d")
         add(figure_trajectory(run), f"run{n}-trajectory")
         add(figure_profile(run), f"run{n}-profile")
+        add(figure_anchoring(run), f"run{n}-anchoring")
     head = (f"<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>{html.escape(title)}</title>"
             f"<style>{_CSS}</style>"
             f"<script>window.__plotsTotal={n_figs};window.__plotsDone=0;window.__reportReady={json.dumps(n_figs == 0)};"
