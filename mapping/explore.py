@@ -369,9 +369,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
         return _cycle_mean(odo.nodes.reshape(T, -1, 3).mean(axis=1), cycle)
 
     use_imu = sensors == "all"
-    # The pad's effective reach along the unit's radial direction is less than its 25 mm at rest
-    # (struts tilt, the pad is round): calibrated so node-based points sit on MuJoCo's contacts
-    # (median signed wall distance 0 with true nodes in a cave).
+    # the pad's effective reach along the unit's radial direction (calibrated: EFFECTIVE_PAD_REACH)
     reach = np.minimum(C.node_reach(rec["bumper_config"]), EFFECTIVE_PAD_REACH)
 
     if progress:
@@ -494,7 +492,14 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
 
 
 ORACLE_VOXEL = 0.002  # m
-EFFECTIVE_PAD_REACH = 0.0195  # m, see explore()
+EFFECTIVE_PAD_REACH = 0.0248
+"""Pad reach at which node-based wall points sit on MuJoCo's contacts (median signed distance 0), m.
+
+Calibrated on TRAINING worlds only, never on a scored one: ``bench/calibrate_pad_reach.py`` on the
+train split of ``simdata generate --episodes 16 --worlds cave,pipe --seed 202 --duration 10`` with
+``six_bumpers: 1.0`` (11 episodes, 94 k touching waist nodes): 24.85 mm; 24.83 mm on the seed-101
+dataset's three six-pad tube episodes.  (It was 19.5 mm, set on the demo cave with the old
+simulator, whose struts spun and swung the pads round.)"""
 
 
 def metrics_progress(world, traj) -> float:
