@@ -62,7 +62,11 @@ def measure(seconds: float, world: str, seed: int, rate: float, noslip: int | No
         t0 = time.perf_counter()
         sim.advance(1.0 / rate)
         t1 = time.perf_counter()
-        frames.append((sim.nodes(), sim.thread_lengths(), sim.unit_shapes(), sim.contacts()))  # dataset recorder
+        if hasattr(sim, "contact_truth"):  # what simdata.record reads per frame
+            frames.append((sim.robot.imu(), sim.contact_truth(), sim.thread_lengths(), sim.robot.valves.copy(),
+                           sim.robot.pressure.copy(), sim.nodes(), sim.contacts()))
+        else:  # an older tree (the baseline): its recorder's reads
+            frames.append((sim.nodes(), sim.thread_lengths(), sim.unit_shapes(), sim.contacts()))
         t2 = time.perf_counter()
         if writer and i % render_every == 0:
             writer.frame(d, sim.centroid())
@@ -90,7 +94,7 @@ def measure(seconds: float, world: str, seed: int, rate: float, noslip: int | No
                                for k in STAGES},
         "timestep_ms": 1000 * m.opt.timestep,
         "ngeom": int(m.ngeom),
-        "mean_contacts": round(float(np.mean([len(f[3]["force"]) for f in frames])), 1),
+        "mean_contacts": round(float(np.mean([len(f[-1]["force"]) for f in frames])), 1),
         "progress_mm": round(1000 * (sim.progress() - sim.start_progress), 1),
         "simdata": str(Path(simdata.__file__).parent),
     }

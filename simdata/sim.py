@@ -412,10 +412,10 @@ class Simulation:
         pos = np.asarray(con.pos[:d.ncon])[ids]
         # velocity of the robot's material point at the contact (the walls are static)
         body = m.geom_bodyid[rg]
-        v = np.empty((len(ids), 6))
-        for i, b in enumerate(body):
-            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, int(b), v[i], 0)
-        lin = v[:, 3:] + np.cross(v[:, :3], pos - d.xipos[body])  # [rot, lin] at the body's centre of mass
+        # cvel is [rot, lin] in world axes at the subtree centre of mass of the body's root (what
+        # mj_objectVelocity shifts from); shift it to the contact point
+        v = d.cvel[body]
+        lin = v[:, 3:] + np.cross(v[:, :3], pos - d.subtree_com[m.body_rootid[body]])
         vt = lin - np.sum(lin * normal, axis=1, keepdims=True) * normal
         slip = np.linalg.norm(vt, axis=1)
         out["unit_force"] = np.bincount(unit, weights=f, minlength=U)
