@@ -33,7 +33,7 @@ HEADLINE = ("fscore/5", "fscore/10", "fscore/20", "chamfer_l1_mm", "accuracy_mm"
             "ate_mm", "drift_pct", "radius_mae_mm", "tube/chamfer_l1_mm", "tube/fscore/10", "path_length_m",
             "progress_m")
 """Headline metrics of ``metrics.json`` ('/' descends into nested dicts)."""
-HIGHER_IS_BETTER = ("fscore", "precision", "recall", "path_length", "progress")
+HIGHER_IS_BETTER = ("fscore", "precision", "recall", "f1", "path_length", "progress")
 
 
 def parse_seeds(text: str) -> list[int]:
