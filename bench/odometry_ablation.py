@@ -16,7 +16,7 @@ from pathlib import Path
 
 
 def main(argv=None) -> dict:
-    from mapping.benchmark import HIGHER_IS_BETTER, aggregate  # noqa: F401
+    from mapping.benchmark import aggregate
     from mapping.explore import run
     from simdata.io import write_json_atomic
 

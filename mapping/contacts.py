@@ -30,7 +30,7 @@ from typing import Sequence
 import numpy as np
 
 from simdata import frames, t6
-from simdata.t6 import WAIST, WAIST_NAMES as WAIST_NODES  # the node sets live in simdata.t6
+from simdata.t6 import WAIST, WAIST_NAMES as WAIST_NODES  # noqa: F401  (re-exported; the node sets live in t6)
 
 logger = logging.getLogger(__name__)
 

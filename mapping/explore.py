@@ -23,7 +23,6 @@ error, odometry with true shapes, the surface from true node positions, and MuJo
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import time
 from pathlib import Path
@@ -393,7 +392,6 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
         return mesh, tube
 
     results = {}
-    runs = []
 
     stage_s = {}
 

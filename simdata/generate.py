@@ -16,7 +16,6 @@ flight and a re-run with the same config resumes where it stopped.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import multiprocessing as mp
 import time

@@ -29,7 +29,6 @@ Every run is one episode of the suite's recorder (``simdata.record.record``) at 
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import math
 import time

@@ -239,7 +239,6 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
     origin = np.asarray(origin, dtype=float)
     nodes = rest_nodes_world(config.n_units, geometry) @ R.T + origin
     axis = R[:, 0]
-    L = geometry.strut_length
     n_struts = 6 * config.n_units
     m_strut = config.total_mass / n_struts
     cls, bumper_cls = _contact_classes(spec, config)

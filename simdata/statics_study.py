@@ -8,7 +8,6 @@ also draws the figures.  The CLI (``simdata statics``) is a thin wrapper over ``
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 from pathlib import Path
 from typing import Callable
