@@ -345,25 +345,46 @@ class Simulation:
         if reason:
             raise SimulationDiverged(f"simulation diverged in {self.label} at t = {self.time:.3f} s: {reason}")
 
-    def _world_contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Robot-world contacts now: (contact ids, robot side 0/1, robot geom, world geom)."""
+    def _contact_table(self) -> dict:
+        """Robot-world contacts now, read from MuJoCo once per state (cached until the time moves).
+
+        Returns
+        -------
+        dict
+            ``pos`` (c, 3), ``normal`` (c, 3) from the wall into the robot, ``force`` (c,) normal
+            force (elliptic cones: the first row of each contact), ``dist`` (c,), ``unit`` (c,),
+            ``node`` (c,), ``body`` (c,) robot body, ``geom`` (c,) world geom, ``floor`` (c,) bool.
+        """
         d = self.data
         n = d.ncon
-        if n == 0:
+        # the same state as last time (a rigid move at the same time changes the contact distances)
+        key = (d.time, n, float(np.sum(d.contact.dist[:n])) if n else 0.0)
+        if getattr(self, "_table_key", None) == key:
+            return self._table
+        U_geom = self.unit_of_geom
+        if n:
+            con = d.contact
+            geom = np.asarray(con.geom[:n])
+            u = U_geom[geom]
+            keep = np.flatnonzero((u[:, 0] < 0) ^ (u[:, 1] < 0))  # exactly one side is the robot
+        else:
+            keep = np.zeros(0, dtype=np.int64)
+        if len(keep):
+            side = np.where(u[keep, 0] >= 0, 0, 1)
+            rows = np.arange(len(keep))
+            rg, wg = geom[keep][rows, side], geom[keep][rows, 1 - side]
+            addr = np.asarray(con.efc_address[:n])[keep]
+            table = {"pos": np.asarray(con.pos[:n])[keep],
+                     "normal": np.asarray(con.frame[:n])[keep, :3] * np.where(side == 0, -1.0, 1.0)[:, None],
+                     "force": np.where(addr >= 0, d.efc_force[np.maximum(addr, 0)], 0.0).clip(min=0.0),
+                     "dist": np.asarray(con.dist[:n])[keep], "unit": U_geom[rg], "node": self.node_of_geom[rg],
+                     "body": self.model.geom_bodyid[rg], "geom": wg, "floor": self.is_floor[wg]}
+        else:
             e = np.zeros(0, dtype=np.int64)
-            return e, e, e, e
-        geom = np.asarray(d.contact.geom[:n])
-        u = self.unit_of_geom[geom]
-        keep = np.flatnonzero((u[:, 0] < 0) ^ (u[:, 1] < 0))  # exactly one side is the robot
-        side = np.where(u[keep, 0] >= 0, 0, 1)
-        g = geom[keep]
-        rows = np.arange(len(keep))
-        return keep, side, g[rows, side], g[rows, 1 - side]
-
-    def _normal_forces(self, ids: np.ndarray) -> np.ndarray:
-        """Normal force of contacts ``ids``, N (elliptic cones: the first row of each contact)."""
-        addr = np.asarray(self.data.contact.efc_address[:self.data.ncon])[ids]
-        return np.where(addr >= 0, self.data.efc_force[np.maximum(addr, 0)], 0.0).clip(min=0.0)
+            table = {"pos": np.zeros((0, 3)), "normal": np.zeros((0, 3)), "force": np.zeros(0), "dist": np.zeros(0),
+                     "unit": e, "node": e.copy(), "body": e.copy(), "geom": e.copy(), "floor": np.zeros(0, bool)}
+        self._table_key, self._table = key, table
+        return table
 
     def sanity_figures(self) -> tuple[float, np.ndarray]:
         """The physical-sanity figures now.
@@ -375,13 +396,11 @@ class Simulation:
         unit_force : (n_units,) float
             Summed normal force of the world (walls and floor) on each unit, N.
         """
-        ids, _, rg, _ = self._world_contacts()
+        c = self._contact_table()
         U = self.config.n_units
-        if len(ids) == 0:
+        if len(c["force"]) == 0:
             return 0.0, np.zeros(U)
-        dist = np.asarray(self.data.contact.dist[:self.data.ncon])[ids]
-        force = np.bincount(self.unit_of_geom[rg], weights=self._normal_forces(ids), minlength=U)
-        return float(max(0.0, -dist.min())), force
+        return float(max(0.0, -c["dist"].min())), np.bincount(c["unit"], weights=c["force"], minlength=U)
 
     def contact_truth(self) -> dict:
         """Per-unit contact labels now (walls only: floor contacts are left out).
@@ -400,32 +419,29 @@ class Simulation:
         U = self.config.n_units
         out = {"unit_force": np.zeros(U), "bilateral": np.zeros(U, dtype=bool), "pad_slip": np.zeros(U),
                "penetration": np.zeros(U)}
-        ids, side, rg, wg = self._world_contacts()
-        wall = ~self.is_floor[wg]
-        ids, side, rg = ids[wall], side[wall], rg[wall]
-        if len(ids) == 0:
+        c = self._contact_table()
+        wall = ~c["floor"]
+        if not wall.any():
             return out
-        f = self._normal_forces(ids)
-        unit = self.unit_of_geom[rg]
-        con = d.contact
-        normal = np.asarray(con.frame[:d.ncon])[ids, :3] * np.where(side == 0, -1.0, 1.0)[:, None]  # wall -> robot
-        pos = np.asarray(con.pos[:d.ncon])[ids]
-        # velocity of the robot's material point at the contact (the walls are static)
-        body = m.geom_bodyid[rg]
-        # cvel is [rot, lin] in world axes at the subtree centre of mass of the body's root (what
+        f, unit, normal, pos, body = c["force"][wall], c["unit"][wall], c["normal"][wall], c["pos"][wall], c["body"][wall]
+        # velocity of the robot's material point at the contact (the walls are static): cvel is
+        # [rot, lin] in world axes at the subtree centre of mass of the body's root (what
         # mj_objectVelocity shifts from); shift it to the contact point
         v = d.cvel[body]
-        lin = v[:, 3:] + np.cross(v[:, :3], pos - d.subtree_com[m.body_rootid[body]])
+        w, r = v[:, :3], pos - d.subtree_com[m.body_rootid[body]]
+        lin = v[:, 3:] + np.stack([w[:, 1] * r[:, 2] - w[:, 2] * r[:, 1], w[:, 2] * r[:, 0] - w[:, 0] * r[:, 2],
+                                   w[:, 0] * r[:, 1] - w[:, 1] * r[:, 0]], axis=1)  # + w x r
         vt = lin - np.sum(lin * normal, axis=1, keepdims=True) * normal
-        slip = np.linalg.norm(vt, axis=1)
+        slip = np.sqrt(np.sum(vt * vt, axis=1))
         out["unit_force"] = np.bincount(unit, weights=f, minlength=U)
         wsum = np.bincount(unit, weights=f * slip, minlength=U)
         out["pad_slip"] = np.divide(wsum, out["unit_force"], out=np.zeros(U), where=out["unit_force"] > 0)
-        dist = np.asarray(con.dist[:d.ncon])[ids]
-        np.maximum.at(out["penetration"], unit, -dist)
-        for k in np.unique(unit[f > CONTACT_FORCE]):
-            nk = normal[(unit == k) & (f > CONTACT_FORCE)]
-            out["bilateral"][k] = len(nk) >= 2 and float(np.min(nk @ nk.T)) < -0.5
+        np.maximum.at(out["penetration"], unit, -c["dist"][wall])
+        strong = f > CONTACT_FORCE
+        if strong.sum() >= 2:  # opposite sides: two strong contacts of one unit with normals > 120 deg apart
+            us, ns = unit[strong], normal[strong]
+            opposed = (ns @ ns.T < -0.5) & (us[:, None] == us[None, :])
+            out["bilateral"][us[opposed.any(axis=1)]] = True
         return out
 
     # -- observations ------------------------------------------------------------------------
@@ -469,14 +485,8 @@ class Simulation:
             ``force`` (c,) float N (normal force), ``unit`` (c,) int, ``node`` (c,) int (-1: rod),
             ``geom`` (c,) int (the world geom).
         """
-        d = self.data
-        ids, side, rg, wg = self._world_contacts()
-        con = d.contact
-        n = d.ncon
-        normal = np.asarray(con.frame[:n])[ids, :3].reshape(-1, 3) * np.where(side == 0, -1.0, 1.0)[:, None]
-        return {"pos": np.asarray(con.pos[:n])[ids].reshape(-1, 3).copy(), "normal": normal,
-                "force": self._normal_forces(ids), "unit": self.unit_of_geom[rg], "node": self.node_of_geom[rg],
-                "geom": wg}
+        c = self._contact_table()
+        return {k: c[k].copy() for k in ("pos", "normal", "force", "unit", "node", "geom")}
 
     def gripping_units(self, min_force: float = 0.01) -> np.ndarray:
         """Units pressed against opposite walls now, ``(n_units,) bool``.
