@@ -66,8 +66,17 @@ def _runs() -> list[dict]:
         runs.append(dict(name=name, metrics=metrics, recon=recon, truth=truth, traj_est=traj_est, traj_true=traj_true,
                          points=M.sample_surface(recon, 300, seed=1),
                          profile=dict(s_true=s, radius_true=np.full_like(s, 0.1), s_est=s,
-                                      radius_est=0.1 + 0.004 * np.sin(8 * s))))
+                                      radius_est=0.1 + 0.004 * np.sin(8 * s)),
+                         anchoring=_anchoring()))
     return runs
+
+
+def _anchoring(T=300, U=5):
+    """A synthetic grip pattern: commanded in waves, detected and touching a little later."""
+    t = np.arange(T) / 50.0
+    valves = ((np.arange(T)[:, None] // 30 + np.arange(U)[None, :]) % U) != 0
+    truth = valves & np.roll(valves, 20, axis=0)
+    return dict(time=t, valves=valves, detected=truth & np.roll(valves, 25, axis=0), truth=truth)
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +89,7 @@ def test_report_is_self_contained(report_path):
     assert report_path.stat().st_size < 10e6
     assert not re.search(r"<script[^>]+src=", text), "external script"
     assert not re.search(r"<link[^>]+href=", text), "external stylesheet"
-    assert text.count("window.__plotsTotal=6") == 1
+    assert text.count("window.__plotsTotal=8") == 1  # 3-D, trajectory, profile, anchoring per run
     assert "offset +5 mm" in text and "wavy" in text
     assert "Chamfer-L1 (mm)" in text and ">5.00<" in text  # accuracy of the offset run in mm
 
