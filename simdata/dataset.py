@@ -683,6 +683,16 @@ def _stats_update(acc: dict, name: str, a: np.ndarray) -> None:
     s["count"] += int(np.count_nonzero(~np.isnan(a64)))
 
 
+def _geometry_key(world: dict) -> str:
+    """What fixes a world's geometry: its name and parameters (start excluded), plus the seed for
+    the worlds whose shape depends on it (``simdata.worlds.RANDOM_WORLDS``)."""
+    from .worlds import RANDOM_WORLDS
+
+    params = {k: v for k, v in (world.get("params") or {}).items() if k != "start_s"}
+    seed = world.get("seed") if world.get("name") in RANDOM_WORLDS else None
+    return json.dumps([world.get("name"), params, seed], sort_keys=True, default=str)
+
+
 def inspect_dataset(root, verify_checksums: bool = True) -> dict:
     """Check a whole dataset and summarise it.
 
@@ -703,7 +713,8 @@ def inspect_dataset(root, verify_checksums: bool = True) -> dict:
     dict
         ``{"root", "format_version", "rate_hz", "n_units", "sensor", "n_episodes", "episodes":
         {split: n}, "worlds": {world: n}, "episodes_by_split_world": {split: {world: n}},
-        "world_seeds": {split: n}, "frames": {split: n}, "total_frames", "total_seconds",
+        "world_seeds": {split: n}, "shared_geometry": {"train&val"|"train&test"|"val&test": n},
+        "frames": {split: n}, "total_frames", "total_seconds",
         "n_contacts", "features": {path: {"min", "max", "mean", "count", "nan"}}, "nan_total",
         "checksums": "verified" | "skipped"}``.
 
@@ -744,6 +755,7 @@ def inspect_dataset(root, verify_checksums: bool = True) -> dict:
         raise DatasetError(f"{info_path}: duplicate episode indices")
 
     stats: dict[str, dict] = {}
+    geometry: dict[str, set] = {}
     summary = {"root": str(root), "format_version": info["format_version"], "rate_hz": info["rate_hz"],
                "n_units": n_units, "sensor": info["sensor"], "n_episodes": len(info["episodes"]),
                "episodes": {s: 0 for s in SPLITS}, "worlds": {}, "episodes_by_split_world": {s: {} for s in SPLITS},
@@ -792,6 +804,7 @@ def inspect_dataset(root, verify_checksums: bool = True) -> dict:
             if abs(rate - info["rate_hz"]) > 1e-6 * info["rate_hz"] + 1e-6:
                 raise DatasetError(f"{path}: frame rate {rate:.6g} Hz, info.json says {info['rate_hz']} Hz")
         split, world = e["split"], e["world"]
+        geometry.setdefault(split, set()).add(_geometry_key(attrs["world"]))
         summary["episodes"][split] += 1
         summary["worlds"][world] = summary["worlds"].get(world, 0) + 1
         by = summary["episodes_by_split_world"][split]
@@ -802,6 +815,9 @@ def inspect_dataset(root, verify_checksums: bool = True) -> dict:
         summary["n_contacts"] += sizes.get("C", 0)
     for s in SPLITS:
         summary["world_seeds"][s] = len({e["world_seed"] for e in info["episodes"] if e["split"] == s})
+    # the same geometry in two splits would make "unseen" worlds seen (e.g. two flat walls of one spacing)
+    summary["shared_geometry"] = {f"{a}&{b}": len(geometry.get(a, set()) & geometry.get(b, set()))
+                                  for a, b in (("train", "val"), ("train", "test"), ("val", "test"))}
     summary["features"] = {
         name: {"min": (s["min"] if s["count"] else None), "max": (s["max"] if s["count"] else None),
                "mean": (s["sum"] / s["count"] if s["count"] else None), "count": s["count"], "nan": s["nan"]}

@@ -207,3 +207,22 @@ def test_split_of():
     assert {split_of(s, (0.0, 0.0, 1.0)) for s in range(50)} == {"test"}
     with pytest.raises(ValueError):
         split_of(1, (0.5, 0.5, 0.5))
+
+
+def test_inspect_reports_geometry_shared_across_splits(tmp_path):
+    """Two flat walls of one spacing are the same geometry whatever their seeds: inspect counts it."""
+    info = init_dataset(tmp_path, {"package": "tensegrity-suite"}, RATE, U,
+                        {**sensor_model("default").to_dict(), "level": "default"})
+    seeds = {}
+    for seed in range(200):  # one world seed per split
+        seeds.setdefault(split_of(seed), seed)
+        if len(seeds) == 3:
+            break
+    for k, (split, seed) in enumerate(sorted(seeds.items())):
+        arrays, attrs = episode(k)
+        name = "walls" if split in ("train", "test") else "cave"
+        attrs["world"] = {"name": name, "seed": seed, "params": {"spacing": 0.2, "length": 1.5, "start_s": 0.1 * k}}
+        add_episode(info, write_episode(tmp_path, k, arrays, attrs, split, n_units=U))
+    write_info(tmp_path, info)
+    shared = inspect_dataset(tmp_path)["shared_geometry"]
+    assert shared == {"train&val": 0, "train&test": 1, "val&test": 0}
