@@ -354,20 +354,24 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     traj_true = _cycle_mean(rec["nodes"].reshape(T, -1, 3).mean(axis=1), cycle)
     from mapping.contact_detect import SettleDetector, load_default_detector, score as score_detection
 
-    valve_grip = O.grip_from_valves(rec["valves"])
-    settle_grip = SettleDetector()(rec["readings"], rec["valves"], rate) > 0.5
-    learned_grip = load_default_detector()(rec["readings"], rec["valves"], rate) > 0.5
-    grip = {"valves": valve_grip, "settle": settle_grip, "learned": learned_grip}[grip_source]
-    truth_grip = rec["contact_truth"]["bilateral"] > 0.5
+    grips = {"valves": O.grip_from_valves(rec["valves"]),
+             "settle": SettleDetector()(rec["readings"], rec["valves"], rate) > 0.5,
+             "learned": load_default_detector()(rec["readings"], rec["valves"], rate) > 0.5,
+             "truth": rec["contact_truth"]["bilateral"] > 0.5}
+    grip, valve_grip, truth_grip = grips[grip_source], grips["valves"], grips["truth"]
+    ups: dict = {}  # the accelerometer's up per set of shapes, computed once
 
-    def odometry_of(shapes, g, imu):
-        up = O.imu_up(shapes, rec["imu_accel"]) if imu and odometry == "lsq" else None
-        return O.run_odometry(shapes, g, rec["R"][0], rec["t"][0], anchor=odometry, up=up)
+    def odometry_of(which, shapes, grip_name, imu):
+        up = None
+        if imu and odometry == "lsq":
+            if which not in ups:
+                ups[which] = O.imu_up(shapes, rec["imu_accel"])
+            up = ups[which]
+        return O.run_odometry(shapes, grips[grip_name], rec["R"][0], rec["t"][0], anchor=odometry, up=up)
 
     def traj_of(odo):
         return _cycle_mean(odo.nodes.reshape(T, -1, 3).mean(axis=1), cycle)
 
-    use_imu = sensors == "all"
     # the pad's effective reach along the unit's radial direction (calibrated: EFFECTIVE_PAD_REACH)
     reach = np.minimum(C.node_reach(rec["bumper_config"]), EFFECTIVE_PAD_REACH)
 
@@ -420,27 +424,31 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     tn_run, _, _, _ = score("true nodes", nodes_cloud, traj_true)
     results["true_nodes"] = tn_run["metrics"]
     # today's chaining (valve grip, no IMU), then contact-gated, then + IMU tilt; true contact as oracle
-    variants = {"": (valve_grip, False), "_settle": (settle_grip, False), "_settle_imu": (settle_grip, True),
-                "_learned": (learned_grip, False), "_learned_imu": (learned_grip, True),
-                "_truth_contact_imu": (truth_grip, True)}
+    variants = {"": ("valves", False), "_settle": ("settle", False), "_settle_imu": ("settle", True),
+                "_learned": ("learned", False), "_learned_imu": ("learned", True)}
     if progress:
         progress("odometry variants", 0.0)
-    for suffix, (g, imu) in variants.items():
+    for suffix, (g, imu) in {**variants, "_truth_contact_imu": ("truth", True)}.items():
         results["odometry_true_shapes" + suffix] = E.M.score_trajectory(
-            traj_of(odometry_of(rec["shapes_true"], g, imu)), traj_true)
-    results["contact_detection"] = {name: score_detection(g.astype(float), truth_grip, rate)
-                                    for name, g in (("valves", valve_grip), ("settle", settle_grip),
-                                                    ("learned", learned_grip))}
+            traj_of(odometry_of("true", rec["shapes_true"], g, imu)), traj_true)
+    results["contact_detection"] = {name: score_detection(grips[name].astype(float), truth_grip, rate)
+                                    for name in ("valves", "settle", "learned")}
     if shapes_est is not None:
         err = np.linalg.norm(shapes_est - rec["shapes_true"], axis=-1)
         results["recognition"] = {"mean_mm": 1000 * float(err.mean()), "median_mm": 1000 * float(np.median(err)),
                                   "p95_mm": 1000 * float(np.percentile(err, 95))}
-        for suffix, (g, imu) in list(variants.items())[:5]:
-            results["odometry_estimated_shapes" + (suffix or "_valves")] = E.M.score_trajectory(
-                traj_of(odometry_of(shapes_est, g, imu)), traj_true)
-        t_odo = time.perf_counter()
-        odo = odometry_of(shapes_est, grip, use_imu)
-        timings["odometry_s"] = time.perf_counter() - t_odo
+        headline = (grip_source, sensors == "all")
+        odo = None
+        for suffix, (g, imu) in variants.items():
+            t_odo = time.perf_counter()
+            o = odometry_of("estimated", shapes_est, g, imu)
+            if (g, imu) == headline:
+                odo, timings["odometry_s"] = o, time.perf_counter() - t_odo
+            results["odometry_estimated_shapes" + (suffix or "_valves")] = E.M.score_trajectory(traj_of(o), traj_true)
+        if odo is None:  # a combination the ablation does not run (e.g. valves + IMU)
+            t_odo = time.perf_counter()
+            odo = odometry_of("estimated", shapes_est, *headline)
+            timings["odometry_s"] = time.perf_counter() - t_odo
         traj_est = traj_of(odo)
         est_run, est_tube, est_mesh, est_tubemodel = score("estimated", surface(odo.nodes), traj_est)
         results["estimated"] = est_run["metrics"]

@@ -574,7 +574,7 @@ class Robot:
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` time steps: pressure lag and muscle gains per control period, then ``mj_step``."""
-        m, d, tau = self.model, self.data, self.config.pressure_tau
+        m, tau = self.model, self.config.pressure_tau
         target = self.valves * self.config.supply_pressure
         while n > 0:
             k = min(n, self._substeps)
@@ -583,14 +583,18 @@ class Robot:
             gap = self.pressure - target
             # mean of the exponential over the period, then its end value
             self._set_muscle_gains(target + gap * (tau / dt) * (1.0 - decay))
-            if self._spin_count % self._spin_every == 0:
-                self._hold_spin()
-            self._spin_count += 1
             self.pressure = target + gap * decay
-            mujoco.mj_step(m, d, nstep=k)
-            self._imu_sum += d.sensordata[self._imu_adr]  # the IMU's internal samples, one per period
-            self._imu_n += 1
+            self._step_period(k)
             n -= k
+
+    def _step_period(self, k: int) -> None:
+        """One control period of ``k`` steps with its gains set: the spin hold, ``mj_step``, an IMU sample."""
+        if self._spin_count % self._spin_every == 0:
+            self._hold_spin()
+        self._spin_count += 1
+        mujoco.mj_step(self.model, self.data, nstep=k)
+        self._imu_sum += self.data.sensordata[self._imu_adr]  # the IMU's internal samples, one per period
+        self._imu_n += 1
 
     def imu(self) -> tuple[np.ndarray, np.ndarray]:
         """True IMU signals averaged since the last call (one sample per control period).
@@ -626,7 +630,7 @@ class Robot:
                 self.set_valves(vi)
                 self.step(self._substeps)
             return
-        m, d, tau, k = self.model, self.data, self.config.pressure_tau, self._substeps
+        m, tau, k = self.model, self.config.pressure_tau, self._substeps
         dt = k * m.opt.timestep
         decay = np.exp(-dt / tau)
         target = v * self.config.supply_pressure
@@ -640,12 +644,7 @@ class Robot:
         prm, act = m.actuator_gainprm, self._mus_slice
         for i in range(len(v)):
             prm[act, :2] = rows[i]
-            if self._spin_count % self._spin_every == 0:
-                self._hold_spin()
-            self._spin_count += 1
-            mujoco.mj_step(m, d, nstep=k)
-            self._imu_sum += d.sensordata[self._imu_adr]
-            self._imu_n += 1
+            self._step_period(k)
         self.pressure = p
         if len(v):
             self.valves = v[-1]

@@ -292,7 +292,7 @@ class Simulation:
                 self.start_s = s_used
                 return False
             half = float(self.world.radius_at(s_used))
-            if self.world.kind == "open" and gap > -MAX_SQUEEZE and gap < PLACEMENT_CLEARANCE:
+            if self.world.kind == "open" and gap > -MAX_SQUEEZE:
                 log.info("%s: passage (half-width %.1f mm) too narrow for the settled robot (clearance %.1f mm, "
                          "needs %.1f mm): squeezing it in", self.label, 1000 * half, 1000 * gap,
                          1000 * PLACEMENT_CLEARANCE)
@@ -437,11 +437,7 @@ class Simulation:
         wsum = np.bincount(unit, weights=f * slip, minlength=U)
         out["pad_slip"] = np.divide(wsum, out["unit_force"], out=np.zeros(U), where=out["unit_force"] > 0)
         np.maximum.at(out["penetration"], unit, -c["dist"][wall])
-        strong = f > CONTACT_FORCE
-        if strong.sum() >= 2:  # opposite sides: two strong contacts of one unit with normals > 120 deg apart
-            us, ns = unit[strong], normal[strong]
-            opposed = (ns @ ns.T < -0.5) & (us[:, None] == us[None, :])
-            out["bilateral"][us[opposed.any(axis=1)]] = True
+        out["bilateral"] = _pressed_from_opposite_sides(unit, normal, f, CONTACT_FORCE, U)
         return out
 
     # -- observations ------------------------------------------------------------------------
@@ -495,13 +491,19 @@ class Simulation:
         than 120 degrees apart (the wall pushes it from opposite sides).  Floor contacts alone do
         not count.
         """
-        c = self.contacts()
-        out = np.zeros(self.config.n_units, dtype=bool)
-        for k in range(self.config.n_units):
-            nk = c["normal"][(c["unit"] == k) & (c["force"] > min_force)]
-            if len(nk) >= 2:
-                out[k] = np.min(nk @ nk.T) < -0.5
-        return out
+        c = self._contact_table()
+        return _pressed_from_opposite_sides(c["unit"], c["normal"], c["force"], min_force, self.config.n_units)
+
+
+def _pressed_from_opposite_sides(unit, normal, force, min_force: float, n_units: int) -> np.ndarray:
+    """Units with two contacts above ``min_force`` whose normals are more than 120 deg apart, (n_units,) bool."""
+    out = np.zeros(n_units, dtype=bool)
+    strong = force > min_force
+    if strong.sum() >= 2:
+        us, ns = unit[strong], normal[strong]
+        opposed = (ns @ ns.T < -0.5) & (us[:, None] == us[None, :])
+        out[us[opposed.any(axis=1)]] = True
+    return out
 
 
 __all__ = ["Simulation", "SimulationDiverged", "PlacementError", "placement", "start_line", "SETTLE_TIME",
