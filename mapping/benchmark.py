@@ -113,7 +113,7 @@ class BenchmarkConfig:
     mode: str = "estimated"
     model: str | None = None
     video: bool = False
-    odometry: str = "lsq"
+    odometry: str = "smoother"
     grip: str = "learned"
     sensors: str = "all"
 

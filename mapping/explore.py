@@ -82,7 +82,7 @@ class ExploreConfig:
     rate: float = 50.0
     sensor: str = "default"
     video: bool = True
-    odometry: str = "lsq"
+    odometry: str = "smoother"
     grip: str = "learned"
     sensors: str = "all"
 
@@ -130,7 +130,7 @@ EXPLORE_HELP = {
     "travel": "stop after this much travel, m (default length - 1)", "max_time": "simulated time limit, s",
     "mode": "estimated or oracle", "model": "recogniser run or model folder (default: the shipped model)",
     "period": "gait ΔT, s", "delay": "gait Δt, s", "rate": "sensor rate, Hz", "sensor": "clean, default or harsh",
-    "video": "write explore.mp4", "odometry": "odometry variant: lsq, longest or nearest (mapping.odometry.ANCHORS)",
+    "video": "write explore.mp4", "odometry": "odometry: smoother (factor graph), or chaining: lsq, longest or nearest (mapping.odometry.ANCHORS)",
     "grip": "grip source: valves, settle (detector) or learned (the shipped learned detector)",
     "sensors": "all (threads, valves, IMU) or touch (threads and valves)",
 }
@@ -233,7 +233,7 @@ def load_episode(data, index: int) -> dict:
         above 0.05 N (``contact_points``/``contact_normals`` (c, 3), ``contact_step``/``contact_unit``
         (c,) int), ``contact_truth`` (dict of (T, U)), ``world`` (rebuilt from its recorded name,
         seed and parameters), ``bumper_config`` (the RobotConfig), ``period``, ``delay``, ``rate``,
-        ``attrs``.  Lengths in m.
+        ``attrs``, ``imu_model`` (the IMU error figures of ``info.json``, a dict, or None).  Lengths in m.
     """
     from simdata import dataset, worlds
     from simdata.robot import RobotConfig
@@ -263,6 +263,7 @@ def load_episode(data, index: int) -> dict:
         "contact_truth": {k.split("/")[1]: f64(k) for k in dataset.FEATURES if k.startswith("contact_truth/")},
         "imu_accel": f64("imu/accel"), "imu_gyro": f64("imu/gyro"),
         "world": world, "bumper_config": rconf, "period": period, "delay": delay, "rate": ds.rate_hz, "attrs": attrs,
+        "imu_model": (ds.info.get("sensor") or {}).get("imu"),
     }
 
 
@@ -290,7 +291,7 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
 
 
 def run(data, out, episodes=None, mode: str = "estimated", model: str | None = None,
-        progress: Callable[[str, float], None] | None = None, odometry: str = "lsq", grip: str = "learned",
+        progress: Callable[[str, float], None] | None = None, odometry: str = "smoother", grip: str = "learned",
         sensors: str = "all") -> list[dict]:
     """``mapping run``: map recorded episodes of the dataset ``data`` without simulating.
 
@@ -329,14 +330,16 @@ def run(data, out, episodes=None, mode: str = "estimated", model: str | None = N
 
 
 def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=None, timings: dict | None = None,
-                progress: Callable[[str, float], None] | None = None, odometry: str = "lsq",
+                progress: Callable[[str, float], None] | None = None, odometry: str = "smoother",
                 grip_source: str = "learned", sensors: str = "all") -> dict:
     """Recognise, dead-reckon, map and score one recorded episode; write every artefact into ``out``."""
     from mapping import contacts as C
     from mapping import evaluate as E
     from mapping import odometry as O
     from mapping import reconstruct as RC
+    from mapping import smoother as SM
     from mapping.report import write_report
+    from simdata.sensors import ImuModel
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -350,24 +353,46 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     world_name = explore_cfg.get("world", label)
     rate, period = rec["rate"], rec["period"]
     T = len(rec["time"])
+    imu_model = ImuModel(**rec["imu_model"]) if rec["imu_model"] else None
     cycle = max(1, int(round(5 * period * rate)))
     traj_true = _cycle_mean(rec["nodes"].reshape(T, -1, 3).mean(axis=1), cycle)
     from mapping.contact_detect import SettleDetector, load_default_detector, score as score_detection
 
-    grips = {"valves": O.grip_from_valves(rec["valves"]),
-             "settle": SettleDetector()(rec["readings"], rec["valves"], rate) > 0.5,
-             "learned": load_default_detector()(rec["readings"], rec["valves"], rate) > 0.5,
-             "truth": rec["contact_truth"]["bilateral"] > 0.5}
+    contact = {"valves": O.grip_from_valves(rec["valves"]).astype(float),
+               "settle": SettleDetector()(rec["readings"], rec["valves"], rate),
+               "learned": load_default_detector()(rec["readings"], rec["valves"], rate),
+               "truth": rec["contact_truth"]["bilateral"]}  # (T, U) probability that a unit is anchored
+    grips = {k: v > 0.5 for k, v in contact.items()}
     grip, valve_grip, truth_grip = grips[grip_source], grips["valves"], grips["truth"]
     ups: dict = {}  # the accelerometer's up per set of shapes, computed once
+    learned: dict = {}  # the learned pad and motion models' predictions, per (target, sensors)
 
-    def odometry_of(which, shapes, grip_name, imu):
+    def odometry_of(which, shapes, grip_name, imu, anchor=None):
+        anchor = anchor or (odometry if odometry != "smoother" else "lsq")
         up = None
-        if imu and odometry == "lsq":
+        if imu and anchor == "lsq":
             if which not in ups:
                 ups[which] = O.imu_up(shapes, rec["imu_accel"])
             up = ups[which]
-        return O.run_odometry(shapes, grips[grip_name], rec["R"][0], rec["t"][0], anchor=odometry, up=up)
+        return O.run_odometry(shapes, grips[grip_name], rec["R"][0], rec["t"][0], anchor=anchor, up=up)
+
+    def predicted(target, imu):
+        from mapping.motion import load_motion
+
+        key = (target, imu)
+        if key not in learned:
+            model = load_motion(sensors="all" if imu else "touch", target=target)
+            idx = SM.keyframes(T, rate, SM.SmootherConfig().keyframe_rate)
+            learned[key] = model.predict(rec["readings"], rec["valves"], idx,
+                                         *((rec["imu_gyro"], rec["imu_accel"]) if imu else (None, None)))
+        return learned[key]
+
+    def smoother_of(shapes, grip_name, imu, gyro=False, motion=False):
+        cfg = SM.SmootherConfig(use_gyro=gyro)
+        return SM.smooth(shapes, contact[grip_name], rec["R"][0], rec["t"][0], rate,
+                         gyro=rec["imu_gyro"] if imu else None, accel=rec["imu_accel"] if imu else None,
+                         imu_model=imu_model, pads=predicted("pad", imu), motion=predicted("motion", imu) if motion else None,
+                         config=cfg)
 
     def traj_of(odo):
         return _cycle_mean(odo.nodes.reshape(T, -1, 3).mean(axis=1), cycle)
@@ -424,30 +449,47 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     tn_run, _, _, _ = score("true nodes", nodes_cloud, traj_true)
     results["true_nodes"] = tn_run["metrics"]
     # today's chaining (valve grip, no IMU), then contact-gated, then + IMU tilt; true contact as oracle
-    variants = {"": ("valves", False), "_settle": ("settle", False), "_settle_imu": ("settle", True),
-                "_learned": ("learned", False), "_learned_imu": ("learned", True)}
+    # the ablation: today's chaining (valve grip, no IMU), contact-gated chaining (+ accelerometer tilt),
+    # then the smoother with the learned pad model (+ tilt, + gyro yaw with bias states, + learned motion)
+    variants = {"": ("chain", "valves", False), "_settle": ("chain", "settle", False),
+                "_settle_imu": ("chain", "settle", True), "_learned": ("chain", "learned", False),
+                "_learned_imu": ("chain", "learned", True), "_smoother": ("smoother", "learned", False),
+                "_smoother_imu": ("smoother", "learned", True), "_smoother_imu_gyro": ("smoother_gyro", "learned", True),
+                "_smoother_imu_motion": ("smoother_motion", "learned", True)}
+
+    def odometry_variant(which, shapes, kind, g, imu):
+        if kind == "chain":
+            return odometry_of(which, shapes, g, imu)
+        return smoother_of(shapes, g, imu, gyro=kind == "smoother_gyro", motion=kind == "smoother_motion")
+
     if progress:
         progress("odometry variants", 0.0)
-    for suffix, (g, imu) in {**variants, "_truth_contact_imu": ("truth", True)}.items():
+    true_variants = {**variants, "_truth_contact_imu": ("chain", "truth", True),
+                     "_smoother_truth_contact_imu": ("smoother", "truth", True)}
+    for n, (suffix, v) in enumerate(true_variants.items()):
         results["odometry_true_shapes" + suffix] = E.M.score_trajectory(
-            traj_of(odometry_of("true", rec["shapes_true"], g, imu)), traj_true)
+            traj_of(odometry_variant("true", rec["shapes_true"], *v)), traj_true)
+        if progress:
+            progress("odometry variants", (n + 1) / (len(true_variants) + len(variants)))
     results["contact_detection"] = {name: score_detection(grips[name].astype(float), truth_grip, rate)
                                     for name in ("valves", "settle", "learned")}
     if shapes_est is not None:
         err = np.linalg.norm(shapes_est - rec["shapes_true"], axis=-1)
         results["recognition"] = {"mean_mm": 1000 * float(err.mean()), "median_mm": 1000 * float(np.median(err)),
                                   "p95_mm": 1000 * float(np.percentile(err, 95))}
-        headline = (grip_source, sensors == "all")
+        headline = ("smoother" if odometry == "smoother" else "chain", grip_source, sensors == "all")
         odo = None
-        for suffix, (g, imu) in variants.items():
+        for n, (suffix, v) in enumerate(variants.items()):
             t_odo = time.perf_counter()
-            o = odometry_of("estimated", shapes_est, g, imu)
-            if (g, imu) == headline:
+            o = odometry_variant("estimated", shapes_est, *v)
+            if v == headline:
                 odo, timings["odometry_s"] = o, time.perf_counter() - t_odo
             results["odometry_estimated_shapes" + (suffix or "_valves")] = E.M.score_trajectory(traj_of(o), traj_true)
+            if progress:
+                progress("odometry variants", (len(true_variants) + n + 1) / (len(true_variants) + len(variants)))
         if odo is None:  # a combination the ablation does not run (e.g. valves + IMU)
             t_odo = time.perf_counter()
-            odo = odometry_of("estimated", shapes_est, *headline)
+            odo = odometry_variant("estimated", shapes_est, *headline)
             timings["odometry_s"] = time.perf_counter() - t_odo
         traj_est = traj_of(odo)
         est_run, est_tube, est_mesh, est_tubemodel = score("estimated", surface(odo.nodes), traj_est)

@@ -167,11 +167,12 @@ def chain_poses(shapes: np.ndarray, anchors: dict[int, tuple[np.ndarray, np.ndar
     return R, t
 
 
-ANCHORS = ("lsq", "longest", "nearest")
+ANCHORS = ("smoother", "lsq", "longest", "nearest")
 GRIPS = ("valves", "settle", "learned")
 """Where odometry reads grip from: the valve commands, :class:`mapping.contact_detect.SettleDetector`, or the
 shipped :class:`mapping.contact_detect.LearnedDetector`."""
-"""The odometry variants (anchor rules) a run can select (``mapping explore/run --odometry``)."""
+"""The odometry variants a run can select (``mapping explore/run --odometry``): the factor-graph
+smoother of :mod:`mapping.smoother` (default) or one of the chaining anchor rules here."""
 
 
 def imu_up(shapes: np.ndarray, accel: np.ndarray) -> np.ndarray:

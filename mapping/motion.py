@@ -1,0 +1,332 @@
+"""Learned motion model: each unit's motion between keyframes from its own signals (RoNIN/TLIO-style).
+
+No anchoring rule knows how much a gripping unit rolls and slides; the simulator does.  A small
+network regresses, per unit and keyframe interval (0.1 s), the unit's rigid motion in its own
+frame at the earlier keyframe, as GTSAM's Pose3 tangent ``(rotation vector, translation)``,
+with a per-component standard deviation (Gaussian negative log-likelihood), from a 1 s window
+of its thread readings, its valves and its neighbours', and optionally its IMU.  The
+smoother (:mod:`mapping.smoother`) takes the prediction as a between-factor with that sigma.
+
+Inputs per unit and window step (10 steps of 0.1 s, each the mean of its frames): 24 readings
+``(r - l0) / 20 mm``; own and neighbour valves (6); with ``sensors="all"`` gyro / 0.5 rad/s and
+accelerometer / g (6); plus the unit's position in the chain (one-hot, 5).
+
+Trained on the simulator's true unit poses (``pose/rotation``, ``pose/translation``) of dataset
+episodes; the weights ship as safetensors with a JSON config (no pickle).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+WINDOW = 10
+"""Window steps (of one keyframe interval each)."""
+ROT_SCALE = np.pi / 180.0  # targets in degrees and millimetres inside the network
+TRANS_SCALE = 1e-3
+MODEL_ROOT = Path(__file__).with_name("motion_models")
+"""Shipped models: ``MODEL_ROOT / f"{target}_{sensors}"`` (e.g. ``pad_all``, ``motion_touch``)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class MotionConfig:
+    """Architecture and inputs of a :class:`MotionNet`."""
+
+    sensors: str = "all"
+    target: str = "motion"
+    """``motion``: the unit's motion over the interval; ``pad``: an anchored unit's motion beyond
+    "its pad nodes stay put" (the slip and roll of a gripping unit), learned on anchored intervals."""
+    hidden: int = 128
+    n_units: int = 5
+    every: int = 5
+    """Frames per keyframe interval (50 Hz data: 10 Hz keyframes)."""
+
+    def __post_init__(self):
+        if self.sensors not in ("all", "touch"):
+            raise ValueError(f"sensors must be 'all' or 'touch', got {self.sensors!r}")
+        if self.target not in ("motion", "pad"):
+            raise ValueError(f"target must be 'motion' or 'pad', got {self.target!r}")
+        if self.hidden < 1 or self.every < 1 or self.n_units < 2:
+            raise ValueError("hidden, every must be >= 1 and n_units >= 2")
+
+    @property
+    def n_features(self) -> int:
+        return 24 + 6 + (6 if self.sensors == "all" else 0) + self.n_units
+
+    @property
+    def n_inputs(self) -> int:
+        return WINDOW * self.n_features
+
+
+def frame_features(readings: np.ndarray, valves: np.ndarray, gyro=None, accel=None) -> np.ndarray:
+    """Per-frame features of every unit, ``(T, U, F) float32`` (see the module docstring)."""
+    r = (np.asarray(readings, dtype=float) - 0.05) / 0.02
+    v = np.asarray(valves, dtype=float)
+    T, U = v.shape[:2]
+    nb = np.zeros((T, U, 4))
+    nb[:, 1:, :2] = v[:, :-1]
+    nb[:, :-1, 2:] = v[:, 1:]
+    parts = [r, v, nb]
+    if gyro is not None:
+        parts += [np.asarray(gyro, dtype=float) / 0.5, np.asarray(accel, dtype=float) / 9.80665]
+    parts.append(np.broadcast_to(np.eye(U), (T, U, U)))
+    return np.concatenate(parts, axis=-1).astype(np.float32)
+
+
+def windows(feat: np.ndarray, idx: np.ndarray, every: int) -> np.ndarray:
+    """Inputs for the intervals ending at keyframes ``idx[1:]``: ``(K - 1, U, WINDOW * F) float32``.
+
+    Step ``w`` of the window is the mean of the ``every`` frames ending ``(WINDOW - 1 - w)``
+    intervals before the keyframe (frames before the start repeat frame 0).
+    """
+    T, U, F = feat.shape
+    c = np.concatenate([np.zeros((1, U, F), dtype=np.float64), np.cumsum(feat, axis=0, dtype=np.float64)])
+    ends = np.asarray(idx[1:])[:, None] - every * np.arange(WINDOW - 1, -1, -1)[None, :]  # (K-1, W) last frame
+    hi = np.clip(ends + 1, 1, T)
+    lo = np.clip(ends + 1 - every, 0, T - 1)
+    lo = np.minimum(lo, hi - 1)
+    m = (c[hi] - c[lo]) / (hi - lo)[..., None, None]  # (K-1, W, U, F)
+    return np.ascontiguousarray(m.transpose(0, 2, 1, 3).reshape(len(idx) - 1, U, WINDOW * F)).astype(np.float32)
+
+
+def targets(R: np.ndarray, t: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """True per-unit motion over each keyframe interval, ``(K - 1, U, 6)``: Pose3 tangent of ``X_a^-1 X_b``."""
+    import gtsam
+
+    Ra, Rb, ta, tb = R[idx[:-1]], R[idx[1:]], t[idx[:-1]], t[idx[1:]]
+    out = np.zeros(Ra.shape[:2] + (6,))
+    for j in range(Ra.shape[0]):
+        for u in range(Ra.shape[1]):
+            Z = gtsam.Pose3(gtsam.Rot3(Ra[j, u].T @ Rb[j, u]), Ra[j, u].T @ (tb[j, u] - ta[j, u]))
+            out[j, u] = gtsam.Pose3.Logmap(Z)
+    return out
+
+
+def _net(config: MotionConfig):
+    import torch.nn as nn
+
+    h = config.hidden
+    return nn.Sequential(nn.Linear(config.n_inputs, h), nn.GELU(), nn.Linear(h, h), nn.GELU(), nn.Linear(h, 12))
+
+
+class MotionModel:
+    """A trained motion network with its input normalisation: ``predict`` -> (mean, sigma) in SI."""
+
+    def __init__(self, config: MotionConfig, state: dict | None = None, mean=None, std=None):
+        import torch
+
+        self.config = config
+        self.net = _net(config)
+        if state is not None:
+            self.net.load_state_dict(state)
+        self.net.eval()
+        self.mean = torch.zeros(config.n_inputs) if mean is None else torch.as_tensor(mean, dtype=torch.float32)
+        self.std = torch.ones(config.n_inputs) if std is None else torch.as_tensor(std, dtype=torch.float32)
+
+    def _forward(self, x):
+        out = self.net((x - self.mean) / self.std)
+        return out[..., :6], out[..., 6:].clamp(-6.0, 6.0)
+
+    def predict(self, readings, valves, idx, gyro=None, accel=None) -> tuple[np.ndarray, np.ndarray]:
+        """Per-unit motion over each keyframe interval.
+
+        Parameters
+        ----------
+        readings : (T, U, 24) float
+        valves : (T, U, 2) float
+        idx : (K,) int
+            Keyframe frame indices (:func:`mapping.smoother.keyframes`).
+        gyro, accel : (T, U, 3) float, optional
+            Needed (and only used) when the model was trained with ``sensors="all"``.
+
+        Returns
+        -------
+        mean, sigma : (K - 1, U, 6) float
+            Pose3 tangent (rotation vector rad, translation m) and its standard deviation.
+        """
+        import torch
+
+        if self.config.sensors == "all" and (gyro is None or accel is None):
+            raise ValueError("this motion model uses the IMU: pass gyro and accel")
+        feat = frame_features(readings, valves, *((gyro, accel) if self.config.sensors == "all" else (None, None)))
+        x = torch.from_numpy(windows(feat, idx, self.config.every))
+        with torch.no_grad():
+            mu, logs = self._forward(x)
+        scale = np.r_[np.full(3, ROT_SCALE), np.full(3, TRANS_SCALE)]
+        return mu.numpy().astype(float) * scale, np.exp(logs.numpy().astype(float)) * scale
+
+    def save(self, directory) -> Path:
+        from safetensors.torch import save_file
+
+        from simdata.io import write_json_atomic
+
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        tensors = {f"net.{k}": v.contiguous() for k, v in self.net.state_dict().items()}
+        tensors["norm.mean"], tensors["norm.std"] = self.mean.contiguous(), self.std.contiguous()
+        save_file(tensors, str(d / "model.safetensors"))
+        write_json_atomic(d / "config.json", {"kind": "motion", **dataclasses.asdict(self.config)})
+        return d
+
+
+def load_motion(directory=None, sensors: str = "all", target: str = "motion") -> MotionModel:
+    """Load a motion model folder (default: the shipped one for ``target`` and ``sensors``); safetensors, no pickle."""
+    from safetensors.torch import load_file
+
+    from simdata.io import read_json
+
+    d = Path(directory) if directory is not None else MODEL_ROOT / f"{target}_{sensors}"
+    cfg_path, w_path = d / "config.json", d / "model.safetensors"
+    if not cfg_path.is_file() or not w_path.is_file():
+        raise FileNotFoundError(f"{d}: not a motion model folder (needs config.json and model.safetensors)")
+    doc = read_json(cfg_path)
+    if doc.get("kind") != "motion":
+        raise ValueError(f"{cfg_path}: not a motion model config")
+    config = MotionConfig(**{k: v for k, v in doc.items() if k != "kind"})
+    t = load_file(str(w_path))
+    state = {k[4:]: v for k, v in t.items() if k.startswith("net.")}
+    try:
+        return MotionModel(config, state, t["norm.mean"], t["norm.std"])
+    except (KeyError, RuntimeError) as exc:
+        raise ValueError(f"{w_path}: weights do not match {cfg_path} ({exc})") from None
+
+
+def pad_residuals(shapes: np.ndarray, R: np.ndarray, t: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """True motion of each unit beyond its pad-node fit, ``(K - 1, U, 6)`` Pose3 tangent of ``Zpad^-1 Z``."""
+    import gtsam
+
+    from .smoother import WAIST_NODES, relative_poses
+
+    S = np.asarray(shapes, dtype=float)[idx]
+    Zp = relative_poses(S[1:][:, :, WAIST_NODES], S[:-1][:, :, WAIST_NODES])
+    y = targets(R, t, idx)
+    out = np.zeros_like(y)
+    for j in range(y.shape[0]):
+        for u in range(y.shape[1]):
+            out[j, u] = gtsam.Pose3.Logmap(gtsam.Pose3(Zp[j, u]).between(gtsam.Pose3.Expmap(y[j, u])))
+    return out
+
+
+PAD_MIN_CONTACT = 0.2
+"""A training interval counts as anchored when the detector's probability stays above this."""
+PAD_OUTLIER = (np.radians(5.0), 5e-3)
+"""Anchored intervals moving beyond this (rad, m) beyond their pad fit (a unit snapping round) are not trained on."""
+
+
+def episode_samples(rec: dict, config: MotionConfig, contact: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """(inputs (n, n_inputs), targets (n, 6) scaled to deg / mm) of one loaded episode.
+
+    ``target="motion"``: every unit and interval; ``target="pad"``: only intervals in which
+    ``contact`` ((T, U) probability) stays >= :data:`PAD_MIN_CONTACT`, outliers dropped.
+    """
+    from .smoother import keyframes
+
+    T = len(rec["time"])
+    idx = keyframes(T, rec["rate"], rec["rate"] / config.every)
+    imu = (rec["imu_gyro"], rec["imu_accel"]) if config.sensors == "all" else (None, None)
+    x = windows(frame_features(rec["readings"], rec["valves"], *imu), idx, config.every)
+    scale = np.r_[np.full(3, ROT_SCALE), np.full(3, TRANS_SCALE)]
+    if config.target == "motion":
+        y = targets(rec["R"], rec["t"], idx)
+        return x.reshape(-1, x.shape[-1]), (y / scale).reshape(-1, 6).astype(np.float32)
+    y = pad_residuals(rec["shapes_true"], rec["R"], rec["t"], idx)
+    p = np.stack([contact[idx[j]:idx[j + 1] + 1].min(axis=0) for j in range(len(idx) - 1)])
+    keep = (p >= PAD_MIN_CONTACT) & (np.abs(y[..., :3]).max(axis=-1) < PAD_OUTLIER[0]) & (
+        np.abs(y[..., 3:]).max(axis=-1) < PAD_OUTLIER[1])
+    return x[keep], (y[keep] / scale).astype(np.float32)
+
+
+def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 0, hidden: int = 128,
+                 target: str = "motion", progress=None) -> dict:
+    """Train a motion model on dataset episodes of the train split; validate on the val split.
+
+    Parameters
+    ----------
+    data : path or list of paths
+        Datasets (``simdata generate``), split by world seed (``simdata.dataset.split_of``).
+    out : path
+        Folder for ``model.safetensors``, ``config.json`` and ``train.json``.
+
+    Returns
+    -------
+    dict
+        ``val_nll``, ``val_rmse`` (rotation deg, translation mm), sample counts.
+    """
+    import torch
+
+    from simdata import dataset
+
+    from .explore import load_episode
+
+    config = MotionConfig(sensors=sensors, hidden=hidden, target=target)
+    detector = None
+    if target == "pad":
+        from .contact_detect import load_default_detector
+
+        detector = load_default_detector()
+    splits: dict = {"train": ([], []), "val": ([], [])}
+    for d in [data] if isinstance(data, (str, Path)) else data:
+        ds = dataset.Dataset(d)
+        for e in ds.episodes():
+            split = e.get("split", "train")
+            if split not in splits:
+                continue
+            rec = load_episode(d, e["index"])
+            contact = None if detector is None else detector(rec["readings"], rec["valves"], rec["rate"])
+            x, y = episode_samples(rec, config, contact)
+            splits[split][0].append(x)
+            splits[split][1].append(y)
+    if not splits["train"][0] or not splits["val"][0]:
+        raise ValueError("training needs episodes in both the train and the val split")
+    xtr, ytr = (torch.from_numpy(np.concatenate(a)) for a in splits["train"])
+    xva, yva = (torch.from_numpy(np.concatenate(a)) for a in splits["val"])
+    mean, std = xtr.mean(0), xtr.std(0).clamp_min(1e-3)
+    g = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    model = MotionModel(config, mean=mean, std=std)
+    net = model.net
+    net.train()
+    opt = torch.optim.AdamW(net.parameters(), lr=2e-3, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, epochs)
+
+    def nll(x, y):
+        mu, logs = model._forward(x)
+        return (0.5 * ((y - mu) / logs.exp()) ** 2 + logs).mean()
+
+    history = []
+    for ep in range(epochs):
+        perm = torch.randperm(len(xtr), generator=g)
+        for b in range(0, len(perm), 1024):
+            i = perm[b:b + 1024]
+            opt.zero_grad()
+            loss = nll(xtr[i], ytr[i])
+            loss.backward()
+            opt.step()
+        sched.step()
+        with torch.no_grad():
+            v = float(nll(xva, yva))
+        history.append(v)
+        if progress:
+            progress(ep + 1, epochs, v)
+    net.eval()
+    with torch.no_grad():
+        mu, logs = model._forward(xva)
+        err = (mu - yva).numpy()
+        z = np.abs(err) / logs.exp().numpy()
+    rmse = np.sqrt((err**2).mean(0))
+    zero_rmse = np.sqrt((yva.numpy() ** 2).mean(0))
+    report = {"sensors": sensors, "target": target, "epochs": epochs, "seed": seed, "n_train": int(len(xtr)), "n_val": int(len(xva)),
+              "val_nll": history[-1], "val_rmse_deg_mm": rmse.tolist(), "zero_motion_rmse_deg_mm": zero_rmse.tolist(),
+              "within_1_sigma": float((z < 1).mean()), "within_2_sigma": float((z < 2).mean()), "history": history}
+    model.save(out)
+    from simdata.io import write_json_atomic
+
+    write_json_atomic(Path(out) / "train.json", report)
+    return report

@@ -1,0 +1,503 @@
+"""Robust factor-graph smoother of the unit poses (GTSAM iSAM2, streaming).
+
+The chain odometry of :mod:`mapping.odometry` holds anchored units still, and that is wrong on
+this robot: a gripping unit pitches ~5 deg and slides 2-3 mm per grip (``../shared/notes/
+odometry-limits.md``).  Here every unit's pose at every keyframe is a variable and every source
+of information is a factor with its own uncertainty, so slip is down-weighted, not assumed away:
+
+* **joints** (every keyframe, every pair of neighbours): the top triangle of unit k coincides
+  with the bottom triangle of unit k+1; the relative pose is the rigid fit of the two recognised
+  triangles, its covariance that of a 3-point fit with the recogniser's per-node sigma;
+* **pads** (units anchored over a keyframe interval): the unit's pad nodes (the waist) stay put;
+  relative pose from the rigid fit of its shape's pad nodes at both keyframes; covariance of a
+  6-point fit with ``pad_sigma`` plus ``pad_rot_sigma`` of free rotation (the unit rolls about its
+  pad line), scaled by 1/p with the contact probability p, behind a Huber kernel;
+* **learned motion** (optional; :mod:`mapping.motion`): each unit's predicted motion over the
+  interval, with its predicted sigma, Huber;
+* **gravity** (IMU): each unit's accelerometer-measured up direction, averaged over the
+  interval, must be world +z (:class:`gtsam.AttitudeFactorPose3`), Huber;
+* **gyro** (IMU): each unit's integrated gyro rotation, corrected by a per-unit **bias state**
+  (constant over ``bias_segment_s``, random walk between segments, prior from the IMU's turn-on
+  bias figure), mapped from the sensor frame into the unit frame through the IMU mount on the
+  recognised shape (:func:`simdata.frames.imu_axes`);
+* a weak **constant-pose** prior between consecutive keyframes of each unit keeps the graph
+  well-posed while nothing grips (today's chaining also assumes zero velocity there).
+
+The graph is solved incrementally with iSAM2 as keyframes stream in (one update every
+``update_every_s`` of data); the result is the smoothed estimate at the end.  Poses between
+keyframes are interpolated (slerp / linear).  Poses map unit frame -> world: ``x = R x_unit + t``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+
+import numpy as np
+
+from simdata import frames
+from simdata.t6 import BOTTOM, IMU_STRUT, STRUT_NAMES, STRUTS, TOP, WAIST
+
+from .odometry import OdometryResult
+
+logger = logging.getLogger(__name__)
+
+DEG = math.pi / 180.0
+_TOP = np.asarray(TOP, dtype=np.int64)
+_BOTTOM = np.asarray(BOTTOM, dtype=np.int64)
+WAIST_NODES = np.asarray(WAIST, dtype=np.int64)
+"""The pad nodes of the pad factors (the waist, which carries the bumpers)."""
+_BIAS_KEY0 = 10**9
+_SPIN_KEY0 = 2 * 10**9
+
+
+@dataclasses.dataclass(frozen=True)
+class SmootherConfig:
+    """Noise figures and schedule of :func:`smooth` (SI: m, rad, s).
+
+    The values were set on development crawls in worlds that are never scored (``bench/
+    smoother_dev.py``: the explore cave and pipe of seed 100 and training-dataset episodes),
+    never on a benchmark world.
+    """
+
+    keyframe_rate: float = 10.0
+    """Keyframes per second (the surface is sampled at 10 Hz too)."""
+    node_sigma: float = 1.0e-3
+    """Per-node sigma of a recognised shape where the recogniser gives none, m."""
+    pad_sigma: float = 1.0e-3
+    """Pad-node motion allowed per keyframe interval while anchored, m."""
+    pad_rot_sigma: float = 1.0 * DEG
+    """Free rotation of an anchored unit per keyframe interval (it rolls about its pad line), rad."""
+    pad_slip: tuple = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    """Mean motion of an anchored unit per keyframe interval beyond "its pads stay put", in its
+    own frame (Pose3 tangent: rad, m): anchored units creep along their axis while they grip."""
+    learned_floor: float = 5e-5
+    """Smallest translation sigma a learned model may claim per interval, m (keeps the graph well-conditioned)."""
+    learned_rot_floor: float = 0.05 * DEG
+    """Smallest rotation sigma a learned model may claim per interval, rad."""
+    min_contact: float = 0.2
+    """Contact probabilities below this add no pad factor."""
+    free_sigma: float = 0.01
+    """Constant-pose prior between keyframes (translation), m."""
+    free_rot_sigma: float = 5.0 * DEG
+    """Constant-pose prior between keyframes (rotation), rad."""
+    imu_interval_s: float = 0.5
+    """Period of the IMU factors (accelerometer and gyro averaged / integrated over it), s."""
+    gravity_sigma: float = 0.03
+    """Error of the IMU strut's measured inclination (cosine to up; robot accelerations, shape), 1."""
+    gyro_sigma: float = 0.5 * DEG
+    """Error of one gyro yaw increment beyond the spin state (strut bending, integration), rad."""
+    use_gyro: bool = True
+    """Add the gyro yaw factors (else the IMU gives tilt only)."""
+    spin_sigma: float = 10.0 * DEG
+    """Prior sigma of the IMU strut's spin about its axis, as seen in yaw (held by a torsional spring), rad."""
+    gyro_bias_sigma: float | None = None
+    """Prior sigma of each gyro bias, rad/s (default: the IMU model's turn-on bias)."""
+    gyro_bias_walk: float | None = None
+    """Bias random walk, rad/s per sqrt(s) (default: the IMU model's)."""
+    bias_segment_s: float = 10.0
+    """Duration over which a gyro bias is held constant, s."""
+    huber_k: float = 1.345
+    """Huber threshold in whitened units (95 % efficiency for Gaussian noise)."""
+    update_every_s: float = 1.0
+    """iSAM2 update period (streaming), s of data."""
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if (v is None and f.name.startswith("gyro_bias")) or f.name in ("use_gyro", "pad_slip"):
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"SmootherConfig.{f.name} must be a finite number >= 0, got {v!r}")
+        for name in ("keyframe_rate", "node_sigma", "pad_sigma", "free_sigma", "free_rot_sigma", "gravity_sigma",
+                     "gyro_sigma", "spin_sigma", "imu_interval_s", "bias_segment_s", "huber_k", "update_every_s"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"SmootherConfig.{name} must be > 0")
+
+
+def point_fit_information(points: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """Information of a rigid fit onto ``points`` (child frame), in GTSAM's Pose3 tangent (rot, trans).
+
+    A right perturbation ``(w, v)`` moves a child-frame point ``p`` by ``w x p + v``, so each point
+    contributes ``J^T J / sigma^2`` with ``J = [-[p]x, I]``.
+
+    Parameters
+    ----------
+    points : (..., n, 3) float
+        Points in the child frame, m.
+    sigma : (..., n) float or float
+        Per-point isotropic sigma, m.
+
+    Returns
+    -------
+    (..., 6, 6) float
+    """
+    p = np.asarray(points, dtype=float)
+    w = 1.0 / np.broadcast_to(np.asarray(sigma, dtype=float), p.shape[:-1]) ** 2
+    px = _skew(p)  # (..., n, 3, 3)
+    info = np.zeros(p.shape[:-2] + (6, 6))
+    info[..., :3, :3] = np.einsum("...n,...nij->...ij", w, -px @ px)
+    info[..., :3, 3:] = np.einsum("...n,...nij->...ij", w, px)
+    info[..., 3:, :3] = np.einsum("...n,...nij->...ij", w, -px)
+    info[..., 3:, 3:] = np.eye(3) * w.sum(axis=-1)[..., None, None]
+    return info
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    S = np.zeros(v.shape + (3,))
+    S[..., 0, 1], S[..., 0, 2] = -v[..., 2], v[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = -v[..., 1], v[..., 0]
+    return S
+
+
+def _rotvec_exp(w: np.ndarray) -> np.ndarray:
+    """Rodrigues: (..., 3) rotation vectors -> (..., 3, 3)."""
+    w = np.asarray(w, dtype=float)
+    th = np.linalg.norm(w, axis=-1)[..., None, None]
+    K = _skew(w)
+    small = th < 1e-9
+    a = np.where(small, 1.0, np.sin(th) / np.where(small, 1.0, th))
+    b = np.where(small, 0.5, (1 - np.cos(th)) / np.where(small, 1.0, th) ** 2)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def relative_poses(shapes_child: np.ndarray, shapes_parent: np.ndarray) -> np.ndarray:
+    """(..., 4, 4) rigid transforms mapping child points onto parent points (``rigid_fit``)."""
+    R, t = frames.rigid_fit(shapes_child, shapes_parent)
+    T = np.zeros(R.shape[:-2] + (4, 4))
+    T[..., :3, :3], T[..., :3, 3], T[..., 3, 3] = R, t, 1.0
+    return T
+
+
+def _imu_strut_axis(shapes: np.ndarray) -> np.ndarray:
+    """Unit vector along the IMU strut (the sensor's x), in the unit frame: ``(..., 12, 3)`` -> ``(..., 3)``."""
+    a, b = STRUTS[STRUT_NAMES.index(IMU_STRUT)]
+    x = np.asarray(shapes, dtype=float)[..., b, :] - np.asarray(shapes, dtype=float)[..., a, :]
+    return x / np.linalg.norm(x, axis=-1, keepdims=True)
+
+
+def imu_mounts(shapes: np.ndarray) -> np.ndarray:
+    """IMU sensor axes in the unit frame from shapes: ``(..., 12, 3)`` -> ``(..., 3, 3)`` (columns x, y, z)."""
+    a, b = STRUTS[STRUT_NAMES.index(IMU_STRUT)]
+    S = np.asarray(shapes, dtype=float)
+    pa, pb = S[..., a, :], S[..., b, :]
+    x = pb - pa
+    x /= np.linalg.norm(x, axis=-1, keepdims=True)
+    z = 0.5 * (pa + pb)
+    z[..., 2] = 0.0
+    z -= np.sum(z * x, axis=-1, keepdims=True) * x
+    z /= np.linalg.norm(z, axis=-1, keepdims=True)
+    return np.stack([x, np.cross(z, x), z], axis=-1)
+
+
+def _gravity_error(x_unit: np.ndarray, cos_meas: float):
+    """CustomFactor (1-D, key: pose): the IMU strut's inclination to world up, ``(R x).z = cos``.
+
+    Only the accelerometer's component along the strut is used: the strut spins about its own
+    axis (up to tens of degrees under pad friction), which turns the other two axes unseen by
+    the shape.
+    """
+    z = np.array([0.0, 0.0, 1.0])
+
+    def error(this, values, H):
+        R = values.atPose3(this.keys()[0]).rotation().matrix()
+        e = np.array([(R @ x_unit)[2] - cos_meas])
+        if H is not None:
+            H[0] = np.r_[np.cross(x_unit, R.T @ z), np.zeros(3)][None, :]
+        return e
+
+    return error
+
+
+def _yaw_error(yaw_meas: float, up_dt: np.ndarray):
+    """CustomFactor (1-D; keys: pose a, pose b, gyro bias, spin a, spin b): the yaw the gyro saw.
+
+    The gyro's rate about world up is ``up_s . w_s`` (``up_s`` the accelerometer's up, in the
+    sensor frame, so the strut's spin angle drops out); integrated over the interval it is the
+    unit's yaw change plus the change of the strut's spin projected on up (a bounded state per
+    keyframe, so gyro yaw accumulates without random-walking) plus ``up_dt . bias``.
+    """
+    z = np.array([0.0, 0.0, 1.0])
+
+    def error(this, values, H):
+        ka, kb, kbias, ksa, ksb = this.keys()
+        Ra = values.atPose3(ka).rotation().matrix()
+        Rb = values.atPose3(kb).rotation().matrix()
+        bias = np.asarray(values.atPoint3(kbias), dtype=float)
+        sa, sb = values.atVector(ksa)[0], values.atVector(ksb)[0]
+        w = _rot_log(Rb @ Ra.T)
+        e = np.array([w[2] + sb - sa + up_dt @ bias - yaw_meas])
+        if H is not None:
+            zb = (z @ Rb)[None, :]
+            H[0] = np.hstack([-zb, np.zeros((1, 3))])
+            H[1] = np.hstack([zb, np.zeros((1, 3))])
+            H[2] = up_dt[None, :].copy()
+            H[3] = np.array([[-1.0]])
+            H[4] = np.array([[1.0]])
+        return e
+
+    return error
+
+
+def _expmap(xi: np.ndarray) -> np.ndarray:
+    """GTSAM Pose3 exponential of tangents ``(..., 6)`` (rotation vector, translation) -> ``(..., 4, 4)``."""
+    import gtsam
+
+    xi = np.asarray(xi, dtype=float)
+    flat = xi.reshape(-1, 6)
+    out = np.stack([gtsam.Pose3.Expmap(v).matrix() for v in flat]) if len(flat) else np.zeros((0, 4, 4))
+    return out.reshape(xi.shape[:-1] + (4, 4))
+
+
+def _rot_log(W: np.ndarray) -> np.ndarray:
+    """Rotation vector of a rotation matrix (3, 3) -> (3,)."""
+    c = np.clip((np.trace(W) - 1.0) / 2.0, -1.0, 1.0)
+    th = math.acos(c)
+    v = np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]])
+    return 0.5 * v if th < 1e-6 else v * (th / (2.0 * math.sin(th)))
+
+
+def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarray, rate: float, *,
+           gyro: np.ndarray | None = None, accel: np.ndarray | None = None, imu_model=None,
+           motion: tuple[np.ndarray, np.ndarray] | None = None,
+           pads: tuple[np.ndarray, np.ndarray] | None = None, node_sigma: np.ndarray | None = None,
+           config: SmootherConfig | None = None, progress=None) -> OdometryResult:
+    """Smoothed world poses of every unit from shapes, contact probabilities and (optionally) IMU and learned motion.
+
+    Parameters
+    ----------
+    shapes : (T, U, 12, 3) float
+        Unit shapes in their unit frames, m (recognised or true).
+    contact : (T, U) float
+        Probability that each unit is anchored (:mod:`mapping.contact_detect`; a bool grip works).
+    R0 : (U, 3, 3) float
+        Unit rotations at t = 0.
+    t0 : (U, 3) float
+        Unit origins at t = 0, m.
+    rate : float
+        Frame rate, Hz.
+    gyro, accel : (T, U, 3) float, optional
+        IMU readings in each unit's sensor frame (rad/s, m/s^2): both or neither.
+    imu_model : simdata.sensors.ImuModel, optional
+        Gives the default bias prior and walk.
+    motion : tuple of (K - 1, U, 6) float, optional
+        Learned per-unit motion between consecutive keyframes (:func:`keyframes`) in the earlier
+        keyframe's unit frame, GTSAM Pose3 tangent (rotation vector, translation), and its sigma.
+    pads : tuple of (K - 1, U, 6) float, optional
+        Learned pad model (:mod:`mapping.motion`, ``target="pad"``): an anchored unit's motion
+        beyond its pad-node fit and its sigma, replacing ``config.pad_slip`` and the geometric
+        pad covariance.
+    node_sigma : (T, U, 12) float, optional
+        Per-node sigma of the shapes (the recogniser's uncertainty), m.
+    config : SmootherConfig, optional
+    progress : callable(float), optional
+        Called with the share of keyframes done.
+
+    Returns
+    -------
+    OdometryResult
+        ``anchor`` is the most-anchored unit of each frame, ``held`` whether any pad factor holds it.
+    """
+    import gtsam
+
+    cfg = config or SmootherConfig()
+    shapes = np.asarray(shapes, dtype=float)
+    contact = np.clip(np.asarray(contact, dtype=float), 0.0, 1.0)
+    if shapes.ndim != 4 or shapes.shape[2:] != (12, 3):
+        raise ValueError(f"shapes must be (T, U, 12, 3), got {shapes.shape}")
+    T, U = shapes.shape[:2]
+    if contact.shape != (T, U):
+        raise ValueError(f"contact must be {(T, U)}, got {contact.shape}")
+    if (gyro is None) != (accel is None):
+        raise ValueError("pass both gyro and accel, or neither")
+    if not np.all(np.isfinite(shapes)):
+        raise ValueError("shapes contain NaN or inf")
+    idx = keyframes(T, rate, cfg.keyframe_rate)
+    K = len(idx)
+    if motion is not None:
+        mu, msig = (np.asarray(m, dtype=float) for m in motion)
+        if mu.shape != (K - 1, U, 6) or msig.shape != (K - 1, U, 6):
+            raise ValueError(f"motion must be two ({K - 1}, {U}, 6) arrays, got {mu.shape} and {msig.shape}")
+    sig = np.full((T, U, 12), cfg.node_sigma) if node_sigma is None else np.asarray(node_sigma, dtype=float)
+    S = shapes[idx]  # (K, U, 12, 3)
+
+    def key(j, u):
+        return j * U + u
+
+    huber = gtsam.noiseModel.mEstimator.Huber.Create(cfg.huber_k)
+
+    def robust(model):
+        return gtsam.noiseModel.Robust.Create(huber, model)
+
+    # joints: unit k+1 relative to unit k (child: k+1), every keyframe
+    Zj = relative_poses(S[:, 1:][:, :, _BOTTOM], S[:, :-1][:, :, _TOP])  # (K, U-1, 4, 4)
+    sj = np.sqrt(sig[idx][:, 1:][:, :, _BOTTOM] ** 2 + sig[idx][:, :-1][:, :, _TOP] ** 2)
+    Ij = point_fit_information(S[:, 1:][:, :, _BOTTOM], sj)
+    # pads: unit at keyframe j relative to itself at j-1, from the pad nodes
+    Zp = relative_poses(S[1:][:, :, WAIST_NODES], S[:-1][:, :, WAIST_NODES])  # (K-1, U, 4, 4)
+    floor = np.r_[np.full(3, cfg.learned_rot_floor), np.full(3, cfg.learned_floor)]
+    if pads is not None:
+        pmu, psig = (np.asarray(m, dtype=float) for m in pads)
+        if pmu.shape != (K - 1, U, 6) or psig.shape != (K - 1, U, 6):
+            raise ValueError(f"pads must be two ({K - 1}, {U}, 6) arrays, got {pmu.shape} and {psig.shape}")
+        Zp = Zp @ _expmap(pmu)
+        cov_p = np.zeros(psig.shape + (6,))
+        floor = np.r_[np.full(3, cfg.learned_rot_floor), np.full(3, cfg.learned_floor)]
+        cov_p[..., np.arange(6), np.arange(6)] = np.maximum(psig, floor) ** 2
+    else:
+        if any(cfg.pad_slip):
+            Zp = Zp @ _expmap(np.asarray(cfg.pad_slip, dtype=float))
+        cov_p = np.linalg.inv(point_fit_information(S[1:][:, :, WAIST_NODES], cfg.pad_sigma))
+        cov_p[..., :3, :3] += np.eye(3) * cfg.pad_rot_sigma**2
+    p_int = np.stack([contact[idx[j - 1]:idx[j] + 1].min(axis=0) for j in range(1, K)]) if K > 1 else np.zeros((0, U))
+    free = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, cfg.free_rot_sigma), np.full(3, cfg.free_sigma)])
+    use_imu = gyro is not None
+    if use_imu:
+        gyro = np.asarray(gyro, dtype=float)
+        accel = np.asarray(accel, dtype=float)
+        if gyro.shape != (T, U, 3) or accel.shape != (T, U, 3):
+            raise ValueError(f"gyro and accel must be {(T, U, 3)}, got {gyro.shape} and {accel.shape}")
+        dt = 1.0 / rate
+        m_imu = max(1, int(round(cfg.imu_interval_s * cfg.keyframe_rate)))
+        ua = accel / np.maximum(np.linalg.norm(accel, axis=-1, keepdims=True), 1e-9)  # up, sensor frame
+        yaw_rate = np.sum(ua * gyro, axis=-1)  # (T, U): gyro rate about world up
+        strut = _imu_strut_axis(S)  # (K, U, 3) in the unit frame
+        bias_sigma = cfg.gyro_bias_sigma if cfg.gyro_bias_sigma is not None else (
+            imu_model.gyro_bias if imu_model is not None else 0.2 * DEG)
+        bias_walk = cfg.gyro_bias_walk if cfg.gyro_bias_walk is not None else (
+            imu_model.gyro_bias_walk if imu_model is not None else 0.002 * DEG)
+        grav = robust(gtsam.noiseModel.Isotropic.Sigma(1, cfg.gravity_sigma))
+        yaw_model = robust(gtsam.noiseModel.Isotropic.Sigma(1, cfg.gyro_sigma))
+        spin_prior = gtsam.noiseModel.Isotropic.Sigma(1, cfg.spin_sigma)
+        seg_len = max(1, int(round(cfg.bias_segment_s * cfg.keyframe_rate)))
+        bias_prior = gtsam.noiseModel.Isotropic.Sigma(3, max(bias_sigma, 1e-9))
+        bias_between = gtsam.noiseModel.Isotropic.Sigma(3, max(bias_walk * math.sqrt(cfg.bias_segment_s), 1e-9))
+        bias_seen: set = set()
+
+        def spin_key(u, j):
+            return _SPIN_KEY0 + u * 1_000_000 + j
+
+        def add_spin(u, j):
+            values.insert(spin_key(u, j), np.zeros(1))
+            graph.add(gtsam.PriorFactorVector(spin_key(u, j), np.zeros(1), spin_prior))
+
+        def add_imu(j, u):
+            lo, hi = idx[j - m_imu] + 1, idx[j] + 1
+            f = accel[lo:hi, u].mean(axis=0)
+            cos = float(f[0] / max(np.linalg.norm(f), 1e-9))  # strut axis . up (the sensor's x is the strut)
+            graph.add(gtsam.CustomFactor(grav, [key(j, u)], _gravity_error(strut[j, u], cos)))
+            seg = (j - 1) // seg_len
+            bk = _BIAS_KEY0 + u * 100000 + seg
+            if bk not in bias_seen:
+                bias_seen.add(bk)
+                values.insert(bk, np.zeros(3))
+                if seg == 0:
+                    graph.add(gtsam.PriorFactorPoint3(bk, np.zeros(3), bias_prior))
+                else:
+                    graph.add(gtsam.BetweenFactorPoint3(bk - 1, bk, np.zeros(3), bias_between))
+            if not cfg.use_gyro:
+                return
+            add_spin(u, j)
+            yaw = float(yaw_rate[lo:hi, u].sum() * dt)
+            up_dt = ua[lo:hi, u].sum(axis=0) * dt
+            graph.add(gtsam.CustomFactor(yaw_model, [key(j - m_imu, u), key(j, u), bk, spin_key(u, j - m_imu),
+                                                     spin_key(u, j)], _yaw_error(yaw, up_dt)))
+
+    params = gtsam.ISAM2Params()
+    isam = gtsam.ISAM2(params)
+    est = {}  # key -> Pose3 of the latest estimate (initial guesses for new keyframes)
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    prior = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, 1e-4), np.full(3, 1e-5)])
+    for u in range(U):
+        P = gtsam.Pose3(gtsam.Rot3(np.asarray(R0[u], dtype=float)), np.asarray(t0[u], dtype=float))
+        graph.add(gtsam.PriorFactorPose3(key(0, u), P, prior))
+        values.insert(key(0, u), P)
+        est[key(0, u)] = P
+    if use_imu and cfg.use_gyro:
+        for u in range(U):
+            add_spin(u, 0)
+    for k in range(U - 1):
+        graph.add(gtsam.BetweenFactorPose3(key(0, k), key(0, k + 1), gtsam.Pose3(Zj[0, k]),
+                                           gtsam.noiseModel.Gaussian.Information(Ij[0, k])))
+    every = max(1, int(round(cfg.update_every_s * cfg.keyframe_rate)))
+    n_pads = 0
+    for j in range(1, K):
+        for u in range(U):
+            prev = est[key(j - 1, u)]
+            if motion is not None:
+                guess = prev.compose(gtsam.Pose3.Expmap(mu[j - 1, u]))
+            elif p_int[j - 1, u] >= cfg.min_contact:
+                guess = prev.compose(gtsam.Pose3(Zp[j - 1, u]))
+            else:
+                guess = prev
+            values.insert(key(j, u), guess)
+            est[key(j, u)] = guess
+            graph.add(gtsam.BetweenFactorPose3(key(j - 1, u), key(j, u), gtsam.Pose3(), free))
+            p = p_int[j - 1, u]
+            if p >= cfg.min_contact:
+                graph.add(gtsam.BetweenFactorPose3(key(j - 1, u), key(j, u), gtsam.Pose3(Zp[j - 1, u]),
+                                                   robust(gtsam.noiseModel.Gaussian.Covariance(cov_p[j - 1, u] / p))))
+                n_pads += 1
+            if motion is not None:
+                graph.add(gtsam.BetweenFactorPose3(
+                    key(j - 1, u), key(j, u), gtsam.Pose3.Expmap(mu[j - 1, u]),
+                    robust(gtsam.noiseModel.Diagonal.Sigmas(np.maximum(msig[j - 1, u], floor)))))
+            if use_imu and j % m_imu == 0:
+                add_imu(j, u)
+        for k in range(U - 1):
+            graph.add(gtsam.BetweenFactorPose3(key(j, k), key(j, k + 1), gtsam.Pose3(Zj[j, k]),
+                                               gtsam.noiseModel.Gaussian.Information(Ij[j, k])))
+        if j % every == 0 or j == K - 1:
+            isam.update(graph, values)
+            graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+            current = isam.calculateEstimate()
+            for u in range(U):
+                est[key(j, u)] = current.atPose3(key(j, u))
+            if progress:
+                progress(j / (K - 1))
+    if use_imu or motion is not None:
+        isam.update()  # one more relinearisation pass over the whole graph
+    final = isam.calculateEstimate()
+    Rk = np.zeros((K, U, 3, 3))
+    tk = np.zeros((K, U, 3))
+    for j in range(K):
+        for u in range(U):
+            P = final.atPose3(key(j, u))
+            Rk[j, u], tk[j, u] = P.rotation().matrix(), P.translation()
+    R, t = _interpolate(idx, Rk, tk, T)
+    logger.debug("smoother: %d keyframes, %d pad factors, imu %s, learned motion %s", K, n_pads, use_imu,
+                 motion is not None)
+    anchor = np.argmax(contact, axis=1).astype(np.int64)
+    anchor[0] = -1
+    return OdometryResult(R=R, t=t, nodes=frames.to_world(shapes, R, t), anchor=anchor,
+                          held=(contact >= cfg.min_contact).any(axis=1))
+
+
+def keyframes(T: int, rate: float, keyframe_rate: float = 10.0) -> np.ndarray:
+    """Frame indices of the keyframes: every ``rate / keyframe_rate`` frames and the last frame, ``(K,) int``."""
+    every = max(1, int(round(rate / keyframe_rate)))
+    idx = np.arange(0, T, every)
+    if idx[-1] != T - 1:
+        idx = np.r_[idx, T - 1]
+    return idx
+
+
+def _interpolate(idx: np.ndarray, Rk: np.ndarray, tk: np.ndarray, T: int) -> tuple[np.ndarray, np.ndarray]:
+    """Poses at every frame from keyframe poses: slerp of rotations, linear translations."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    U = Rk.shape[1]
+    R = np.zeros((T, U, 3, 3))
+    t = np.zeros((T, U, 3))
+    frames_ = np.arange(T)
+    for u in range(U):
+        if len(idx) == 1:
+            R[:, u], t[:, u] = Rk[0, u], tk[0, u]
+            continue
+        R[:, u] = Slerp(idx, Rotation.from_matrix(Rk[:, u]))(frames_).as_matrix()
+        for a in range(3):
+            t[:, u, a] = np.interp(frames_, idx, tk[:, u, a])
+    return R, t
