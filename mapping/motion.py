@@ -161,40 +161,54 @@ class MotionModel:
         scale = np.r_[np.full(3, ROT_SCALE), np.full(3, TRANS_SCALE)]
         return mu.numpy().astype(float) * scale, np.exp(logs.numpy().astype(float)) * scale
 
-    def save(self, directory) -> Path:
-        from safetensors.torch import save_file
+    def save(self, directory, extra: dict | None = None) -> Path:
+        """Write ``model.safetensors`` and ``config.json`` (with the weights' sha256) atomically."""
+        import hashlib
 
-        from simdata.io import write_json_atomic
+        from safetensors.torch import save as st_save
+
+        from simdata.io import write_bytes_atomic, write_json_atomic
 
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
-        tensors = {f"net.{k}": v.contiguous() for k, v in self.net.state_dict().items()}
+        tensors = {f"net.{k}": v.detach().contiguous() for k, v in self.net.state_dict().items()}
         tensors["norm.mean"], tensors["norm.std"] = self.mean.contiguous(), self.std.contiguous()
-        save_file(tensors, str(d / "model.safetensors"))
-        write_json_atomic(d / "config.json", {"kind": "motion", **dataclasses.asdict(self.config)})
+        blob = st_save(tensors)
+        write_bytes_atomic(d / "model.safetensors", blob)
+        write_json_atomic(d / "config.json", {"format": "motion-model", "version": 1, **dataclasses.asdict(self.config),
+                                              "sha256": hashlib.sha256(blob).hexdigest(), "extra": extra or {}})
         return d
 
 
 def load_motion(directory=None, sensors: str = "all", target: str = "motion") -> MotionModel:
-    """Load a motion model folder (default: the shipped one for ``target`` and ``sensors``); safetensors, no pickle."""
-    from safetensors.torch import load_file
+    """Load a motion model folder (default: the shipped one for ``target`` and ``sensors``).
 
-    from simdata.io import read_json
+    Safetensors (no pickle), checked against the sha256 in ``config.json``; ``ValueError`` with
+    one line naming the file if it is unusable, ``FileNotFoundError`` if it is missing.
+    """
+    from safetensors.torch import load as st_load
+
+    from simdata.io import read_json, read_verified
 
     d = Path(directory) if directory is not None else MODEL_ROOT / f"{target}_{sensors}"
     cfg_path, w_path = d / "config.json", d / "model.safetensors"
     if not cfg_path.is_file() or not w_path.is_file():
         raise FileNotFoundError(f"{d}: not a motion model folder (needs config.json and model.safetensors)")
-    doc = read_json(cfg_path)
-    if doc.get("kind") != "motion":
-        raise ValueError(f"{cfg_path}: not a motion model config")
-    config = MotionConfig(**{k: v for k, v in doc.items() if k != "kind"})
-    t = load_file(str(w_path))
-    state = {k[4:]: v for k, v in t.items() if k.startswith("net.")}
+    doc = read_json(cfg_path, "motion model config")
+    if doc.get("format") != "motion-model" or doc.get("version") != 1:
+        raise ValueError(f"{cfg_path}: not a motion model of this version")
+    fields = {f.name for f in dataclasses.fields(MotionConfig)}
     try:
+        config = MotionConfig(**{k: v for k, v in doc.items() if k in fields})
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{cfg_path}: {exc}") from None
+    blob = read_verified(w_path, doc.get("sha256"), ValueError, "weights")
+    try:
+        t = st_load(blob)
+        state = {k[4:]: v for k, v in t.items() if k.startswith("net.")}
         return MotionModel(config, state, t["norm.mean"], t["norm.std"])
-    except (KeyError, RuntimeError) as exc:
-        raise ValueError(f"{w_path}: weights do not match {cfg_path} ({exc})") from None
+    except Exception as exc:  # safetensors raises its own error types for a malformed blob
+        raise ValueError(f"{w_path}: weights do not match {cfg_path} ({type(exc).__name__}: {exc})") from None
 
 
 def pad_residuals(shapes: np.ndarray, R: np.ndarray, t: np.ndarray, idx: np.ndarray) -> np.ndarray:
@@ -325,8 +339,8 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
     report = {"sensors": sensors, "target": target, "epochs": epochs, "seed": seed, "n_train": int(len(xtr)), "n_val": int(len(xva)),
               "val_nll": history[-1], "val_rmse_deg_mm": rmse.tolist(), "zero_motion_rmse_deg_mm": zero_rmse.tolist(),
               "within_1_sigma": float((z < 1).mean()), "within_2_sigma": float((z < 2).mean()), "history": history}
-    model.save(out)
     from simdata.io import write_json_atomic
 
+    model.save(out, extra={"data": [str(Path(d).resolve()) for d in ([data] if isinstance(data, (str, Path)) else data)]})
     write_json_atomic(Path(out) / "train.json", report)
     return report

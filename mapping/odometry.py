@@ -328,7 +328,7 @@ def _odometry_lsq(shapes, grip, R0, t0, contact_nodes, up=None, tilt_gain=0.2) -
     """
     T, U = shapes.shape[:2]
     contact = np.arange(12) if contact_nodes is None else np.asarray(contact_nodes, dtype=np.int64)
-    Rl, tl = _local_chain(shapes)  # the body's configuration at every step, in unit 0's frame
+    Rl, tl = local_chain(shapes)  # the body's configuration at every step, in unit 0's frame
     local = frames.to_world(shapes, Rl, tl)
     R = np.zeros((T, U, 3, 3))
     t = np.zeros((T, U, 3))
@@ -354,7 +354,7 @@ def _odometry_lsq(shapes, grip, R0, t0, contact_nodes, up=None, tilt_gain=0.2) -
     return OdometryResult(R=R, t=t, nodes=nodes, anchor=anchors_out, held=held_out)
 
 
-def _local_chain(shapes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def local_chain(shapes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Poses of every unit with unit 0 at the identity, for all steps at once: ``(T, U, 3, 3)``, ``(T, U, 3)``.
 
     Unit k+1 is the rigid fit of its bottom-triangle shape nodes onto unit k's top nodes (exact

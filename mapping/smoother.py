@@ -39,7 +39,7 @@ import numpy as np
 from simdata import frames
 from simdata.t6 import BOTTOM, IMU_STRUT, STRUT_NAMES, STRUTS, TOP, WAIST
 
-from .odometry import OdometryResult
+from .odometry import OdometryResult, local_chain
 
 logger = logging.getLogger(__name__)
 
@@ -98,20 +98,26 @@ class SmootherConfig:
     """Bias random walk, rad/s per sqrt(s) (default: the IMU model's)."""
     bias_segment_s: float = 10.0
     """Duration over which a gyro bias is held constant, s."""
+    kernel: str = "huber"
+    """Robust kernel of the pad, learned-motion and IMU factors: ``huber`` (convex) or ``cauchy``."""
     huber_k: float = 1.345
-    """Huber threshold in whitened units (95 % efficiency for Gaussian noise)."""
+    """Kernel threshold in whitened units (Huber 1.345: 95 % efficiency for Gaussian noise; Cauchy: its scale)."""
+    relinearize_threshold: float = 1e-3
+    """iSAM2 relinearises a variable whose update exceeds this (rad or m)."""
     update_every_s: float = 1.0
     """iSAM2 update period (streaming), s of data."""
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if (v is None and f.name.startswith("gyro_bias")) or f.name in ("use_gyro", "pad_slip"):
+            if (v is None and f.name.startswith("gyro_bias")) or f.name in ("use_gyro", "pad_slip", "kernel"):
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"SmootherConfig.{f.name} must be a finite number >= 0, got {v!r}")
+        if self.kernel not in ("huber", "cauchy"):
+            raise ValueError(f"SmootherConfig.kernel must be 'huber' or 'cauchy', got {self.kernel!r}")
         for name in ("keyframe_rate", "node_sigma", "pad_sigma", "free_sigma", "free_rot_sigma", "gravity_sigma",
-                     "gyro_sigma", "spin_sigma", "imu_interval_s", "bias_segment_s", "huber_k", "update_every_s"):
+                     "gyro_sigma", "spin_sigma", "imu_interval_s", "relinearize_threshold", "bias_segment_s", "huber_k", "update_every_s"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"SmootherConfig.{name} must be > 0")
 
@@ -327,7 +333,8 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
     def key(j, u):
         return j * U + u
 
-    huber = gtsam.noiseModel.mEstimator.Huber.Create(cfg.huber_k)
+    est_ = gtsam.noiseModel.mEstimator
+    huber = (est_.Huber if cfg.kernel == "huber" else est_.Cauchy).Create(cfg.huber_k)
 
     def robust(model):
         return gtsam.noiseModel.Robust.Create(huber, model)
@@ -407,6 +414,9 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
                                                      spin_key(u, j)], _yaw_error(yaw, up_dt)))
 
     params = gtsam.ISAM2Params()
+    # relinearise whatever moved by more than ~0.06 deg / 1 mm, so the robust kernels re-weight
+    params.setRelinearizeThreshold(cfg.relinearize_threshold)
+    params.relinearizeSkip = 1
     isam = gtsam.ISAM2(params)
     est = {}  # key -> Pose3 of the latest estimate (initial guesses for new keyframes)
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
@@ -467,7 +477,7 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
         for u in range(U):
             P = final.atPose3(key(j, u))
             Rk[j, u], tk[j, u] = P.rotation().matrix(), P.translation()
-    R, t = _interpolate(idx, Rk, tk, T)
+    R, t = _interpolate(shapes, idx, Rk, tk, contact)
     logger.debug("smoother: %d keyframes, %d pad factors, imu %s, learned motion %s", K, n_pads, use_imu,
                  motion is not None)
     anchor = np.argmax(contact, axis=1).astype(np.int64)
@@ -485,19 +495,43 @@ def keyframes(T: int, rate: float, keyframe_rate: float = 10.0) -> np.ndarray:
     return idx
 
 
-def _interpolate(idx: np.ndarray, Rk: np.ndarray, tk: np.ndarray, T: int) -> tuple[np.ndarray, np.ndarray]:
-    """Poses at every frame from keyframe poses: slerp of rotations, linear translations."""
-    from scipy.spatial.transform import Rotation, Slerp
+def _interpolate(shapes: np.ndarray, idx: np.ndarray, Rk: np.ndarray, tk: np.ndarray, contact: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Poses at every frame from the keyframe poses.
 
-    U = Rk.shape[1]
-    R = np.zeros((T, U, 3, 3))
-    t = np.zeros((T, U, 3))
-    frames_ = np.arange(T)
-    for u in range(U):
-        if len(idx) == 1:
-            R[:, u], t[:, u] = Rk[0, u], tk[0, u]
-            continue
-        R[:, u] = Slerp(idx, Rotation.from_matrix(Rk[:, u]))(frames_).as_matrix()
-        for a in range(3):
-            t[:, u, a] = np.interp(frames_, idx, tk[:, u, a])
+    Between keyframes the body keeps the configuration its shapes give (:func:`mapping.odometry.
+    local_chain`, joints exact) and is placed by a weighted rigid fit onto the keyframes' world
+    nodes interpolated in time, the pad nodes weighted by the contact probability (so anchored
+    pads hold still between keyframes, as they do across them).  Keyframes keep their smoothed poses.
+    """
+    T, U = shapes.shape[:2]
+    Rl, tl = local_chain(shapes)
+    local = frames.to_world(shapes, Rl, tl)  # (T, U, 12, 3) in unit 0's frame
+    world_k = frames.to_world(shapes[idx], Rk, tk)  # (K, U, 12, 3)
+    f = np.arange(T)
+    b = np.clip(np.searchsorted(idx, f, side="left"), 1, max(len(idx) - 1, 1)) if len(idx) > 1 else np.zeros(T, int)
+    a = np.maximum(b - 1, 0)
+    span = np.maximum(idx[b] - idx[a], 1)
+    alpha = np.clip((f - idx[a]) / span, 0.0, 1.0)[:, None, None, None]
+    target = (1.0 - alpha) * world_k[a] + alpha * world_k[b]
+    w = np.full((T, U, 12), 1e-4)  # unanchored nodes only matter when nothing is anchored
+    w[:, :, WAIST_NODES] = np.maximum(1e-4, contact)[:, :, None]
+    G, g = _weighted_fit(local.reshape(T, -1, 3), target.reshape(T, -1, 3), w.reshape(T, -1))
+    R = np.einsum("tij,tujk->tuik", G, Rl)
+    t = np.einsum("tij,tuj->tui", G, tl) + g[:, None, :]
+    R[idx], t[idx] = Rk, tk
     return R, t
+
+
+def _weighted_fit(src: np.ndarray, dst: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted rigid fit ``dst ~ R src + t`` batched over the first axis: (T, n, 3), (T, n, 3), (T, n)."""
+    w = w / w.sum(axis=1, keepdims=True)
+    ms = np.einsum("tn,tni->ti", w, src)
+    md = np.einsum("tn,tni->ti", w, dst)
+    H = np.einsum("tn,tni,tnj->tij", w, dst - md[:, None], src - ms[:, None])
+    Uu, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(Uu @ Vt))
+    D = np.broadcast_to(np.eye(3), H.shape).copy()
+    D[:, 2, 2] = np.where(d == 0, 1.0, d)
+    R = Uu @ D @ Vt
+    return R, md - np.einsum("tij,tj->ti", R, ms)

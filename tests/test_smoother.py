@@ -1,0 +1,214 @@
+"""The factor-graph smoother and the learned pad / motion models (mapping.smoother, mapping.motion)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mapping import motion as MO
+from mapping import odometry as O
+from mapping import smoother as SM
+from simdata import frames
+
+
+def _deform(shape: np.ndarray, stretch: float, bend: float) -> np.ndarray:
+    """A unit shape stretched along its axis and bent sideways (any smooth deformation will do)."""
+    s = shape.copy()
+    s[:, 2] *= stretch
+    s[:, 0] += bend * s[:, 2] ** 2 / 0.05
+    return s
+
+
+def _still_units(a: int, U: int, n_still: int) -> list[int]:
+    """The anchor and its nearest neighbours, ``n_still`` units in all."""
+    order = [a] + [u for d in range(1, U) for u in (a + d, a - d) if 0 <= u < U]
+    return order[:n_still]
+
+
+def synthetic_crawl(T: int = 400, U: int = 5, seed: int = 0, n_still: int = 1):
+    """An exactly kinematic inchworm: one anchor unit at a time holds its shape and pose, the others deform.
+
+    At a hand-over nothing deforms for one frame, so the old anchor is still at the frame the new
+    one takes over.  Returns shapes (T, U, 12, 3), true R (T, U, 3, 3), t (T, U, 3), the anchor
+    (T,) int and the anchored units (T, U) float (the anchor, and the old one at a hand-over).
+    With ``n_still`` > 1 the anchor's nearest neighbours hold their shapes too, so they are
+    anchored as well.
+    """
+    rng = np.random.default_rng(seed)
+    rest = frames.rest_shape()
+    seg = 40
+    anchors = np.repeat(rng.integers(0, U, size=T // seg + 1), seg)[:T]
+    stretch = np.ones(U)
+    bend = np.zeros(U)
+    shapes = np.zeros((T, U, 12, 3))
+    R = np.zeros((T, U, 3, 3))
+    t = np.zeros((T, U, 3))
+    rate_s = rng.uniform(-0.004, 0.004, size=U)
+    rate_b = rng.uniform(-0.002, 0.002, size=U)
+    for k in range(T):
+        a = anchors[k]
+        if k and anchors[k - 1] != a:  # new segment: new deformation rates
+            rate_s = rng.uniform(-0.004, 0.004, size=U)
+            rate_b = rng.uniform(-0.002, 0.002, size=U)
+        handover = k > 0 and anchors[k - 1] != a
+        move = ~np.isin(np.arange(U), _still_units(int(a), U, n_still)) & (not handover)
+        if k:
+            stretch = np.clip(stretch + move * rate_s, 0.8, 1.2)
+            bend = np.clip(bend + move * rate_b, -0.1, 0.1)
+        shapes[k] = [_deform(rest, stretch[u], bend[u]) for u in range(U)]
+        if k == 0:
+            anchor_pose = (np.eye(3), np.zeros(3))
+        else:  # the anchor keeps the pose it had at k-1 (its shape did not change)
+            anchor_pose = (R[k - 1, a], t[k - 1, a])
+        R[k], t[k] = O.chain_poses(shapes[k], {int(a): anchor_pose})
+    contact = np.zeros((T, U))
+    for k in range(T):
+        for a in {int(anchors[k]), int(anchors[max(k - 1, 0)])}:
+            contact[k, _still_units(a, U, n_still)] = 1.0
+    return shapes, R, t, anchors, contact
+
+
+def _exact_config(**kw):
+    # the constant-pose prior is a weak guess; make it negligible so the synthetic truth is exact
+    return SM.SmootherConfig(free_sigma=10.0, free_rot_sigma=10.0, **kw)
+
+
+def test_smoother_is_exact_on_a_synthetic_kinematic_crawl():
+    shapes, R, t, anchors, contact = synthetic_crawl()
+    out = SM.smooth(shapes, contact, R[0], t[0], 50.0, config=_exact_config())
+    truth = frames.to_world(shapes, R, t)
+    travel = np.linalg.norm(truth[-1].mean(axis=(0, 1)) - truth[0].mean(axis=(0, 1)))
+    assert travel > 0.005  # the crawl goes somewhere
+    assert np.abs(out.nodes - truth).max() < 1e-5
+    # with no anchors at all the same graph only has its weak prior: it cannot follow the crawl
+    lost = SM.smooth(shapes, np.zeros_like(contact), R[0], t[0], 50.0)
+    assert np.abs(lost.nodes - truth).max() > 1e-3
+
+
+def test_smoother_down_weights_a_slipping_pad():
+    shapes, R, t, anchors, contact = synthetic_crawl(seed=1, n_still=3)
+    T, U = shapes.shape[:2]
+    truth = frames.to_world(shapes, R, t)
+    idx = SM.keyframes(T, 50.0)
+    K = len(idx)
+    # pad factors as the learned pad model gives them: no slip expected, 0.3 deg / 0.2 mm per interval
+    sigma = np.tile(np.r_[np.full(3, np.radians(0.3)), np.full(3, 2e-4)], (K - 1, U, 1))
+    clean = SM.smooth(shapes, contact, R[0], t[0], 50.0, pads=(np.zeros((K - 1, U, 6)), sigma), config=_exact_config())
+    assert np.abs(clean.nodes - truth).max() < 1e-5
+    # one of the three anchored units slips 3 mm along its axis per interval while all signals say it holds
+    slip = np.zeros((K - 1, U, 6))
+    liar = np.array([_still_units(int(anchors[i]), U, 3)[2] for i in idx[1:]])
+    slip[np.arange(K - 1), liar, 5] = 3e-3
+    err = {}
+    ns = 1e-4  # a precise recogniser: joints stiff, so the slip cannot hide in them
+    for name, kernel, k in (("gaussian", "huber", 1e9), ("huber", "huber", 1.345), ("cauchy", "cauchy", 1.0)):
+        out = SM.smooth(shapes, contact, R[0], t[0], 50.0, pads=(slip, sigma),
+                        config=_exact_config(kernel=kernel, huber_k=k, node_sigma=ns))
+        err[name] = np.abs(out.nodes - truth).max()
+    assert err["huber"] < 0.5 * err["gaussian"]  # bounded influence
+    assert err["cauchy"] < 0.3 * err["gaussian"]  # vanishing influence
+    # the contact probability scales a pad factor's weight: a doubtful slipping pad costs less
+    doubtful = contact.copy()
+    doubtful[idx[1:], liar] = 0.2
+    for k in range(1, K):
+        doubtful[idx[k - 1]:idx[k] + 1, liar[k - 1]] = np.minimum(doubtful[idx[k - 1]:idx[k] + 1, liar[k - 1]], 0.2)
+    out = SM.smooth(shapes, doubtful, R[0], t[0], 50.0, pads=(slip, sigma), config=_exact_config(huber_k=1e9, node_sigma=ns))
+    assert np.abs(out.nodes - truth).max() < 0.5 * err["gaussian"]
+
+
+def test_gyro_yaw_factor_follows_a_known_rotation():
+    """Rigid robot turning about world z, no anchors: only the gyro (through its yaw factor) sees the turn."""
+    rest = frames.rest_shape()
+    U, T, rate = 5, 501, 50.0
+    shapes = np.broadcast_to(rest, (T, U, 12, 3)).copy()
+    R0, t0 = O.chain_poses(shapes[0], {0: (np.eye(3), np.zeros(3))})
+    # lay the robot horizontal: unit axis (z) along world x
+    lay = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    R0 = np.einsum("ij,ujk->uik", lay, R0)
+    t0 = t0 @ lay.T
+    w = np.radians(3.0)  # rad/s about world z: 30 deg in 10 s
+    time = np.arange(T) / rate
+    Rz = np.stack([np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]) for a in w * time])
+    R = np.einsum("tij,ujk->tuik", Rz, R0)
+    t = np.einsum("tij,uj->tui", Rz, t0)
+    mount = SM.imu_mounts(shapes[0])  # (U, 3, 3) sensor axes in the unit frame
+    Rs = np.einsum("tuij,ujk->tuik", R, mount)  # sensor -> world
+    gyro = np.einsum("tuji,j->tui", Rs, [0.0, 0.0, w])
+    accel = np.einsum("tuji,j->tui", Rs, [0.0, 0.0, 9.80665])
+    none = np.zeros((T, U))
+    cfg = SM.SmootherConfig()
+
+    def yaw_error(out):  # deg, of the middle unit at the end
+        return np.degrees(SM._rot_log(out.R[-1, 2] @ R[-1, 2].T)[2])
+
+    out = SM.smooth(shapes, none, R[0], t[0], rate, gyro=gyro, accel=accel, config=cfg)
+    # 30 deg turn: the spin states and the constant-pose prior take a few degrees, the rest is seen
+    assert abs(yaw_error(out)) < 5.0
+    tilt_only = SM.smooth(shapes, none, R[0], t[0], rate, gyro=gyro, accel=accel,
+                          config=dataclasses.replace(cfg, use_gyro=False))
+    assert abs(yaw_error(tilt_only)) > 20.0  # without the gyro the turn is not seen
+
+
+@pytest.fixture(scope="module")
+def crawl():
+    """A 16 s real crawl between 200 mm walls with default sensors."""
+    from simdata import gait, worlds
+    from simdata.record import record
+
+    ep = record(worlds.make_world("walls", seed=11, spacing=0.20), gait.TravellingWave(5, 0.6, 0.2, reverse=True),
+                duration=16.0, rate=50.0, rng=np.random.default_rng(0))
+    return {k: np.asarray(v) for k, v in ep.arrays.items()}
+
+
+def test_learned_models_run_in_the_streaming_smoother_on_a_real_crawl(crawl):
+    from mapping import metrics as M
+    from mapping.contact_detect import load_default_detector
+
+    c = {k: np.asarray(v, dtype=float) for k, v in crawl.items() if np.asarray(v).dtype.kind == "f"}
+    shapes, R, t = c["nodes/unit"], c["pose/rotation"], c["pose/translation"]
+    T = len(shapes)
+    idx = SM.keyframes(T, 50.0)
+    imu = (c["imu/gyro"], c["imu/accel"])
+    pads = MO.load_motion(sensors="all", target="pad").predict(c["thread/reading"], c["valves"], idx, *imu)
+    motion = MO.load_motion(sensors="all", target="motion").predict(c["thread/reading"], c["valves"], idx, *imu)
+    p = load_default_detector()(c["thread/reading"], c["valves"], 50.0)
+    seen = []
+    out = SM.smooth(shapes, p, R[0], t[0], 50.0, gyro=imu[0], accel=imu[1], pads=pads, motion=motion,
+                    progress=seen.append)
+    assert np.all(np.isfinite(out.nodes)) and len(seen) >= 10 and seen[-1] == 1.0  # one iSAM2 update per second
+    truth = c["nodes/world"].reshape(T, -1, 3).mean(axis=1)
+    chain = O.run_odometry(shapes, O.grip_from_valves(c["valves"]), R[0], t[0], anchor="lsq")
+    ate = {name: M.score_trajectory(o.nodes.reshape(T, -1, 3).mean(axis=1), truth)["ate"]
+           for name, o in (("smoother", out), ("chain", chain))}
+    assert ate["smoother"] < ate["chain"]
+    with pytest.raises(ValueError, match="motion must be"):
+        SM.smooth(shapes, p, R[0], t[0], 50.0, motion=(motion[0][:-1], motion[1][:-1]))
+
+
+def test_learned_models_load_safely(tmp_path):
+    rng = np.random.default_rng(0)
+    T, U = 120, 5
+    readings = 0.05 + 0.01 * rng.random((T, U, 24))
+    valves = (rng.random((T, U, 2)) > 0.5).astype(float)
+    gyro, accel = 0.01 * rng.standard_normal((T, U, 3)), np.tile([0.0, 0.0, 9.81], (T, U, 1))
+    idx = SM.keyframes(T, 50.0)
+    for target in ("pad", "motion"):
+        for sensors in ("all", "touch"):
+            m = MO.load_motion(sensors=sensors, target=target)
+            mu, sig = m.predict(readings, valves, idx, gyro, accel)
+            assert mu.shape == sig.shape == (len(idx) - 1, U, 6)
+            assert np.all(np.isfinite(mu)) and np.all(sig > 0)
+    with pytest.raises(ValueError, match="IMU"):
+        MO.load_motion(sensors="all", target="pad").predict(readings, valves, idx)
+    # round trip, then a tampered weights file is refused with one line naming it
+    m = MO.load_motion(sensors="touch", target="pad")
+    m.save(tmp_path / "m")
+    again = MO.load_motion(tmp_path / "m")
+    np.testing.assert_array_equal(again.predict(readings, valves, idx)[0], m.predict(readings, valves, idx)[0])
+    blob = bytearray((tmp_path / "m" / "model.safetensors").read_bytes())
+    blob[-1] ^= 0xFF
+    (tmp_path / "m" / "model.safetensors").write_bytes(bytes(blob))
+    with pytest.raises(ValueError, match=r"model\.safetensors: checksum mismatch"):
+        MO.load_motion(tmp_path / "m")
+    with pytest.raises(FileNotFoundError, match="not a motion model folder"):
+        MO.load_motion(tmp_path / "nothing")
