@@ -248,6 +248,7 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
             mid = 0.5 * (pa + pb)
             Rb = _strut_rotation(pa, pb)
             body = spec.worldbody.add_body(name=_name(k, f"strut{t6.STRUT_NAMES[s]}"), pos=mid, quat=_quat(Rb))
+            body.sleep = mujoco.mjtSleepPolicy.mjSLEEP_NEVER  # see configure_options: only the static world "sleeps"
             body.add_freejoint()
             half = Rb.T @ (0.5 * (pb - pa))  # body frame: z along the strut
             body.add_geom(default=cls, name=_name(k, f"rod{t6.STRUT_NAMES[s]}"), type=mujoco.mjtGeom.mjGEOM_CAPSULE,
@@ -394,6 +395,11 @@ def configure_options(spec: mujoco.MjSpec, config: RobotConfig) -> None:
     spec.option.noslip_iterations = config.noslip_iterations
     # solref time constants as configured (5 ms), not clamped to 2 timesteps (docs/robot.md "Time step")
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_REFSAFE
+    # MuJoCo's sleep machinery also skips the static world's geoms in mj_kinematics (their poses
+    # are computed once): ~25 us per step with 1876 wall tiles.  The robot's trees are marked
+    # mjSLEEP_NEVER (add_robot), so nothing ever falls asleep and the dynamics are bit-identical
+    # (docs/robot.md, "Speed").
+    spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_SLEEP
 
 
 def index_model(model: mujoco.MjModel, n_units: int) -> RobotIndex:
