@@ -52,14 +52,20 @@ class TravellingWave:
         return self.n_units * self.period
 
     def __call__(self, t: float) -> np.ndarray:
+        return self.batch(np.array([t], dtype=float))[0]
+
+    def batch(self, times) -> np.ndarray:
+        """The commands at several times at once, ``(k, n_units, 2)``: ``[self(t) for t in times]``."""
         # unit at wave position j extends during [j ΔT, (j + 1) ΔT) of every cycle, plus Δt after
         # (Δt >= ΔT keeps several units extended at once, as the paper's ΔT = 0.2 s, Δt = 0.4 s run)
-        order = np.arange(self.n_units)[::-1] if self.reverse else np.arange(self.n_units)
-        u = t - np.arange(self.n_units) * self.period
+        n = self.n_units
+        u = np.asarray(times, dtype=float).reshape(-1, 1) - np.arange(n) * self.period
         extend = (u >= 0) & (np.mod(u, self.cycle) < self.period + self.delay)
-        v = np.zeros((self.n_units, 2))
-        v[order, 0] = ~extend
-        v[order, 1] = extend
+        if self.reverse:
+            extend = extend[:, ::-1]  # wave position j drives unit n - 1 - j
+        v = np.empty((len(u), n, 2))
+        v[:, :, 0] = ~extend
+        v[:, :, 1] = extend
         return v
 
     def to_dict(self) -> dict:

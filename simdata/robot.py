@@ -486,6 +486,8 @@ class Robot:
         # a strut's spin about its own axis is a null mode of the model (threads and muscles attach
         # on the axis); the real tip component holds them off-axis: a torsional hold on that dof
         self._bodies = self.idx.strut_bodies.ravel()
+        b = self._bodies  # a slice where the strut bodies are contiguous (they are): no gather
+        self._body_rows = slice(int(b[0]), int(b[0]) + len(b)) if np.array_equal(b, np.arange(b[0], b[0] + len(b))) else b
         self._spin_dof = model.jnt_dofadr[model.body_jntadr[self._bodies]] + 5
         model.dof_damping[self._spin_dof] = config.spin_damping
         model.dof_armature[self._spin_dof] = config.spin_armature
@@ -501,11 +503,11 @@ class Robot:
         With r the strut's offset from its unit's centre, sin = (r x bx) . axis = -r . by (the
         body frame is right-handed, z the axis) and cos = r . bx; r's axial part drops out of both.
         """
-        d = self.data
-        xm = d.xmat[self._bodies].reshape(-1, 3, 3)
-        p = d.xpos[self._bodies].reshape(self.config.n_units, 6, 3)
+        d, b = self.data, self._body_rows
+        xm = d.xmat[b]  # (6n, 9) row-major: body x is columns 0, 3, 6, body y 1, 4, 7
+        p = d.xpos[b].reshape(self.config.n_units, 6, 3)
         r = (p - p.mean(axis=1, keepdims=True)).reshape(-1, 3)
-        return np.arctan2(-np.einsum("ij,ij->i", r, xm[:, :, 1]), np.einsum("ij,ij->i", r, xm[:, :, 0]))
+        return np.arctan2(-np.einsum("ij,ij->i", r, xm[:, 1::3]), np.einsum("ij,ij->i", r, xm[:, 0::3]))
 
     def _hold_spin(self) -> None:
         """Torsional spring on each strut's spin dof toward its rest angle (held over a control period)."""
@@ -548,19 +550,29 @@ class Robot:
         muscle shortens (the static model's factor), T / c while it is pulled out, and anything
         in between while it sticks.  ``"factor"`` applies c T always.
         """
-        a0, a1 = self._eq10_terms(pressure)
         self.model.actuator_gainprm[self._mus_a, :2] = self._gain_rows(pressure)
         if self.config.muscle_friction == "coulomb":
+            a0, a1 = self._eq10_terms(pressure)
             c = self.capstan
             tension = np.maximum(a0 + a1 * self.muscle_lengths().ravel(), 0.0)
             self.model.tendon_frictionloss[self._mus_t] = 0.5 * (1.0 / c - c) * tension
 
     def _gain_rows(self, pressure: np.ndarray) -> np.ndarray:
         """Affine gains (gainprm[0], gainprm[1]) of every muscle actuator, ``(..., 6 n, 2)``, at
-        ``pressure`` ``(..., n, 2)`` Pa."""
-        a0, a1 = self._eq10_terms(pressure)
-        a0 = a0 + a1 * self.muscle_route_offset  # the tendon is the route less 2L
-        return np.stack([-self.pull_scale * a0, -self.pull_scale * a1], axis=-1)
+        ``pressure`` ``(..., n, 2)`` Pa.
+
+        The arithmetic of :meth:`_eq10_terms` per valve set, then repeated for its 6 muscles
+        (the same numbers, a sixth of the operations).
+        """
+        p = np.asarray(pressure, dtype=float)
+        gmax, rmax = self.muscle.params(p.reshape(*p.shape[:-2], -1))
+        on = (gmax > 0) & (rmax > 0)
+        r = np.where(on, rmax, 1.0)
+        g = np.where(on, gmax, 0.0)
+        a1 = g / (r * self.muscle_rest_length)
+        a0 = g * (1.0 - 1.0 / r) + a1 * self.muscle_route_offset  # the tendon is the route less 2L
+        c = self.pull_scale
+        return np.repeat(np.stack([-c * a0, -c * a1], axis=-1), 6, axis=-2)
 
     def muscle_lengths(self) -> np.ndarray:
         """Each muscle's 4/3 route length (2L plus its triangle's two threads), ``(n_units, 2, 6) float``, m."""

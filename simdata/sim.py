@@ -17,6 +17,7 @@ the time, so no such episode is ever recorded.
 from __future__ import annotations
 
 import logging
+import math
 from typing import Callable, Iterable
 
 import mujoco
@@ -317,7 +318,8 @@ class Simulation:
             times.append(t - self.t0)  # the episode time each period starts at, as mj_step will count it
             for _ in range(self._substeps):
                 t += h
-        self.robot.run([self.schedule(x) for x in times])  # gains for all periods at once
+        batch = getattr(self.schedule, "batch", None)  # e.g. TravellingWave.batch: all periods in one call
+        self.robot.run(batch(times) if batch is not None else [self.schedule(x) for x in times])
         self.check()
 
     def check(self) -> None:
@@ -327,11 +329,13 @@ class Simulation:
         reason = None
         counts = d.warning.number  # one array read: iterating the structs costs ~70 us
         warned = [mujoco.mjtWarning(i).name for i in np.flatnonzero(counts)] if counts.any() else []
+        speed = float(np.max(np.abs(d.qvel)))
         if warned:
             reason = "MuJoCo warning " + ", ".join(warned)
-        elif not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+        # one reduction each: a NaN or inf anywhere makes the sum and the max non-finite
+        elif not (math.isfinite(float(np.sum(d.qpos))) and math.isfinite(speed)):
             reason = "non-finite state (NaN/inf)"
-        elif np.max(np.abs(d.qvel)) > MAX_SPEED / 0.01:  # angular velocities count too: be generous
+        elif speed > MAX_SPEED / 0.01:  # angular velocities count too: be generous
             reason = f"speed above {MAX_SPEED} m/s"
         elif self.sanity:
             pen, force = self.sanity_figures()
@@ -357,27 +361,31 @@ class Simulation:
         """
         d = self.data
         n = d.ncon
+        con = d.contact
+        dist = con.dist  # (n,)
         # the same state as last time (a rigid move at the same time changes the contact distances)
-        key = (d.time, n, float(np.sum(d.contact.dist[:n])) if n else 0.0)
+        key = (d.time, n, float(dist.sum()) if n else 0.0)
         if getattr(self, "_table_key", None) == key:
             return self._table
         U_geom = self.unit_of_geom
         if n:
-            con = d.contact
-            geom = np.asarray(con.geom[:n])
+            geom = con.geom
             u = U_geom[geom]
-            keep = np.flatnonzero((u[:, 0] < 0) ^ (u[:, 1] < 0))  # exactly one side is the robot
+            robot0 = u[:, 0] >= 0
+            keep = np.flatnonzero(robot0 ^ (u[:, 1] >= 0))  # exactly one side is the robot
         else:
-            keep = np.zeros(0, dtype=np.int64)
+            keep = ()
         if len(keep):
-            side = np.where(u[keep, 0] >= 0, 0, 1)
-            rows = np.arange(len(keep))
-            rg, wg = geom[keep][rows, side], geom[keep][rows, 1 - side]
-            addr = np.asarray(con.efc_address[:n])[keep]
-            table = {"pos": np.asarray(con.pos[:n])[keep],
-                     "normal": np.asarray(con.frame[:n])[keep, :3] * np.where(side == 0, -1.0, 1.0)[:, None],
-                     "force": np.where(addr >= 0, d.efc_force[np.maximum(addr, 0)], 0.0).clip(min=0.0),
-                     "dist": np.asarray(con.dist[:n])[keep], "unit": U_geom[rg], "node": self.node_of_geom[rg],
+            side0 = robot0[keep]  # the robot is geom 0 of the contact (its normal points into the world)
+            g = geom[keep]
+            rg, wg = np.where(side0, g[:, 0], g[:, 1]), np.where(side0, g[:, 1], g[:, 0])
+            addr = con.efc_address[keep]
+            normal = con.frame[keep, :3]
+            normal[side0] *= -1.0
+            force = d.efc_force[np.maximum(addr, 0)]
+            force[addr < 0] = 0.0
+            table = {"pos": con.pos[keep], "normal": normal, "force": np.maximum(force, 0.0),
+                     "dist": dist[keep], "unit": U_geom[rg], "node": self.node_of_geom[rg],
                      "body": self.model.geom_bodyid[rg], "geom": wg, "floor": self.is_floor[wg]}
         else:
             e = np.zeros(0, dtype=np.int64)
@@ -420,23 +428,26 @@ class Simulation:
         out = {"unit_force": np.zeros(U), "bilateral": np.zeros(U, dtype=bool), "pad_slip": np.zeros(U),
                "penetration": np.zeros(U)}
         c = self._contact_table()
-        wall = ~c["floor"]
-        if not wall.any():
+        floor = c["floor"]
+        if floor.all():  # no contact, or floor contacts only
             return out
-        f, unit, normal, pos, body = c["force"][wall], c["unit"][wall], c["normal"][wall], c["pos"][wall], c["body"][wall]
+        if floor.any():
+            wall = ~floor
+            f, unit, normal, pos, body, dist = (c[k][wall] for k in ("force", "unit", "normal", "pos", "body", "dist"))
+        else:  # tubes have no floor: every contact is a wall contact
+            f, unit, normal, pos, body, dist = (c[k] for k in ("force", "unit", "normal", "pos", "body", "dist"))
         # velocity of the robot's material point at the contact (the walls are static): cvel is
         # [rot, lin] in world axes at the subtree centre of mass of the body's root (what
         # mj_objectVelocity shifts from); shift it to the contact point
         v = d.cvel[body]
         w, r = v[:, :3], pos - d.subtree_com[m.body_rootid[body]]
-        lin = v[:, 3:] + np.stack([w[:, 1] * r[:, 2] - w[:, 2] * r[:, 1], w[:, 2] * r[:, 0] - w[:, 0] * r[:, 2],
-                                   w[:, 0] * r[:, 1] - w[:, 1] * r[:, 0]], axis=1)  # + w x r
+        lin = v[:, 3:] + (w[:, _YZX] * r[:, _ZXY] - w[:, _ZXY] * r[:, _YZX])  # + w x r
         vt = lin - np.sum(lin * normal, axis=1, keepdims=True) * normal
         slip = np.sqrt(np.sum(vt * vt, axis=1))
         out["unit_force"] = np.bincount(unit, weights=f, minlength=U)
         wsum = np.bincount(unit, weights=f * slip, minlength=U)
         out["pad_slip"] = np.divide(wsum, out["unit_force"], out=np.zeros(U), where=out["unit_force"] > 0)
-        np.maximum.at(out["penetration"], unit, -c["dist"][wall])
+        np.maximum.at(out["penetration"], unit, -dist)
         out["bilateral"] = _pressed_from_opposite_sides(unit, normal, f, CONTACT_FORCE, U)
         return out
 
@@ -495,11 +506,15 @@ class Simulation:
         return _pressed_from_opposite_sides(c["unit"], c["normal"], c["force"], min_force, self.config.n_units)
 
 
+#: Index permutations for a row-wise cross product ``a x b = a[:, _YZX] b[:, _ZXY] - a[:, _ZXY] b[:, _YZX]``.
+_YZX, _ZXY = np.array([1, 2, 0]), np.array([2, 0, 1])
+
+
 def _pressed_from_opposite_sides(unit, normal, force, min_force: float, n_units: int) -> np.ndarray:
     """Units with two contacts above ``min_force`` whose normals are more than 120 deg apart, (n_units,) bool."""
     out = np.zeros(n_units, dtype=bool)
-    strong = force > min_force
-    if strong.sum() >= 2:
+    strong = np.flatnonzero(force > min_force)
+    if len(strong) >= 2:
         us, ns = unit[strong], normal[strong]
         opposed = (ns @ ns.T < -0.5) & (us[:, None] == us[None, :])
         out[us[opposed.any(axis=1)]] = True
