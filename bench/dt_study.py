@@ -70,6 +70,15 @@ def scaled(dt: float, control_dt: float, **kw) -> dict:
             "joint_solimp": (_same_static(ji[0], f), _same_static(ji[1], f), *ji[2:]), **kw}
 
 
+def _euler(spec):
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
+
+
+# speed study (docs/robot.md "Speed"): semi-implicit Euler (dof damping implicit, tendon damping
+# explicit) instead of implicitfast; fewer noslip iterations
+VARIANTS["euler"] = {"_spec": _euler}
+VARIANTS["base_ns2"] = {"noslip_iterations": 2}
+VARIANTS["base_ns3"] = {"noslip_iterations": 3}
 VARIANTS["dt5_ns0"] = {"timestep": 0.005, "noslip_iterations": 0}
 VARIANTS["base_ns0"] = {"noslip_iterations": 0}
 for _mm in (0.1, 0.2, 0.5):

@@ -37,10 +37,17 @@ class VideoWriter:
         Multisample anti-aliasing of the offscreen buffer (the model's ``vis.quality.offsamples``
         is left as it is).  Default none: without a GPU (EGL/OSMesa software GL) MuJoCo's 4x
         costs about 3x per frame (~250 vs ~90 ms for a cave frame on 2 cores).
+    slices : int
+        Tessellation of the rendered capsules, spheres and tendons (``vis.quality.numslices``,
+        ``numstacks`` half of it) while the context is made; the model's values are left as they
+        are.  Default 12 (MuJoCo's 28): software GL spends most of a frame on the robot's ~400
+        tessellated geoms and tendons, so a cave frame takes ~75 instead of ~145 ms at 480 x 360
+        with no visible difference (``docs/robot.md``, "Speed").
     """
 
     def __init__(self, model: mujoco.MjModel, path, width: int = 480, height: int = 360, fps: float = 20.0,
-                 distance: float = 1.0, azimuth: float = -120.0, elevation: float = -35.0, samples: int = 0):
+                 distance: float = 1.0, azimuth: float = -120.0, elevation: float = -35.0, samples: int = 0,
+                 slices: int = 12):
         import imageio.v2 as imageio
 
         self.path = Path(path)
@@ -48,11 +55,13 @@ class VideoWriter:
         self._tmp = self.path.with_name(self.path.stem + ".partial.mp4")
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)
-        offsamples, model.vis.quality.offsamples = model.vis.quality.offsamples, samples
+        q = model.vis.quality
+        saved = q.offsamples, q.numslices, q.numstacks
+        q.offsamples, q.numslices, q.numstacks = samples, slices, max(2, slices // 2)
         try:
-            self.renderer = mujoco.Renderer(model, height, width)  # the context reads offsamples here
+            self.renderer = mujoco.Renderer(model, height, width)  # the context reads the quality here
         finally:
-            model.vis.quality.offsamples = offsamples
+            q.offsamples, q.numslices, q.numstacks = saved
         self.camera = mujoco.MjvCamera()
         self.camera.distance, self.camera.azimuth, self.camera.elevation = distance, azimuth, elevation
         self.option = mujoco.MjvOption()
