@@ -3,7 +3,8 @@
 Prints the real-time factor (simulated s per wall s), microseconds per step and where the wall
 time goes: inside ``mj_step`` (MuJoCo's own ``mjData.timer``, split by pipeline stage), Python
 control (valve schedule, pressure lag, muscle gains, divergence check: ``Simulation.advance``
-minus ``mj_step``), recording (what the dataset recorder reads per 50 Hz frame) and, with
+minus ``mj_step``), recording (what the dataset recorder reads per 50 Hz frame: sensors and nodes,
+then contact extraction, ``contact_truth`` and ``contacts``, on its own) and, with
 ``--render``, video frames.  "Overhead over mj_step" is the project's step over MuJoCo's own
 step time on the same states.
 
@@ -15,6 +16,7 @@ the interleaved ratio is meaningful.
 
     .venv/bin/python bench/sim_speed.py [--seconds 20] [--world cave] [--seed 0] [--noslip 5]
     .venv/bin/python bench/sim_speed.py --baseline-ref 372baad --runs 4 --noslip 0
+    .venv/bin/python bench/sim_speed.py --explore --render 1    # what ``mapping explore`` does per frame
 """
 
 from __future__ import annotations
@@ -37,14 +39,22 @@ STAGES = ("POS_KINEMATICS", "POS_INERTIA", "COL_BROAD", "COL_NARROW", "POS_MAKE"
 REPO = Path(__file__).resolve().parents[1]
 
 
-def measure(seconds: float, world: str, seed: int, rate: float, noslip: int | None, render_fps: float) -> dict:
-    """One run in this process (whatever ``simdata`` the import path gives)."""
+def measure(seconds: float, world: str, seed: int, rate: float, noslip: int | None, render_fps: float,
+            explore: bool = False) -> dict:
+    """One run in this process (whatever ``simdata`` the import path gives).
+
+    ``explore``: the robot of ``mapping explore`` (six bumpers per unit) and its per-frame work
+    (centre-line progress every 25 frames).
+    """
     import simdata
     from simdata import gait, worlds
-    from simdata.robot import RobotConfig
+    from simdata.robot import VERTICAL_BUMPERS, RobotConfig
     from simdata.sim import Simulation
 
-    config = RobotConfig() if noslip is None else RobotConfig(noslip_iterations=noslip)
+    kw = {} if noslip is None else {"noslip_iterations": noslip}
+    if explore:
+        kw["bumper_nodes"] = VERTICAL_BUMPERS
+    config = RobotConfig(**kw)
     sim = Simulation(worlds.make_world(world, seed=seed), gait.TravellingWave(5, 0.6, 0.2, reverse=True), config)
     m, d = sim.model, sim.data
     writer = None
@@ -54,7 +64,7 @@ def measure(seconds: float, world: str, seed: int, rate: float, noslip: int | No
         writer = VideoWriter(m, Path(tempfile.mkdtemp()) / "bench.mp4", **camera_for(sim._start.heading))
     for tm in d.timer:
         tm.duration, tm.number = 0.0, 0
-    walls = dict(advance=0.0, record=0.0, render=0.0)
+    walls = dict(advance=0.0, record=0.0, contacts=0.0, render=0.0)
     frames, n_samples = [], int(round(seconds * rate))
     render_every = max(1, int(round(rate / render_fps))) if writer else 0
     t_start = time.perf_counter()
@@ -63,17 +73,24 @@ def measure(seconds: float, world: str, seed: int, rate: float, noslip: int | No
         sim.advance(1.0 / rate)
         t1 = time.perf_counter()
         if hasattr(sim, "contact_truth"):  # what simdata.record reads per frame
-            frames.append((sim.robot.imu(), sim.contact_truth(), sim.thread_lengths(), sim.robot.valves.copy(),
-                           sim.robot.pressure.copy(), sim.nodes(), sim.contacts()))
+            reads = (sim.robot.imu(), sim.thread_lengths(), sim.robot.valves.copy(), sim.robot.pressure.copy(),
+                     sim.nodes())
+            t2 = time.perf_counter()
+            frames.append((*reads, sim.contact_truth(), sim.contacts()))
         else:  # an older tree (the baseline): its recorder's reads
-            frames.append((sim.nodes(), sim.thread_lengths(), sim.unit_shapes(), sim.contacts()))
-        t2 = time.perf_counter()
+            reads = (sim.nodes(), sim.thread_lengths(), sim.unit_shapes())
+            t2 = time.perf_counter()
+            frames.append((*reads, sim.contacts()))
+        if explore and i % 25 == 0:
+            sim.progress()
+        t3 = time.perf_counter()
         if writer and i % render_every == 0:
             writer.frame(d, sim.centroid())
-        t3 = time.perf_counter()
+        t4 = time.perf_counter()
         walls["advance"] += t1 - t0
         walls["record"] += t2 - t1
-        walls["render"] += t3 - t2
+        walls["contacts"] += t3 - t2
+        walls["render"] += t4 - t3
     wall = time.perf_counter() - t_start
     if writer:
         writer.close()
@@ -81,14 +98,15 @@ def measure(seconds: float, world: str, seed: int, rate: float, noslip: int | No
     step_s = d.timer[mujoco.mjtTimer.mjTIMER_STEP].duration
     us = lambda s: round(1e6 * s / steps, 1)  # noqa: E731
     return {
-        "world": world, "seed": seed, "noslip_iterations": int(m.opt.noslip_iterations),
+        "world": world, "seed": seed, "explore": explore, "noslip_iterations": int(m.opt.noslip_iterations),
         "simulated_s": round(sim.time, 3), "wall_s": round(wall, 3),
         "real_time_factor": round(sim.time / wall, 2),
         "us_per_step": us(wall),
         "mj_step_us": us(step_s),
         "overhead_over_mj_step": round(wall / step_s - 1.0, 3),
         "split_us_per_step": {"mj_step": us(step_s), "python_control": us(walls["advance"] - step_s),
-                              "recording": us(walls["record"]), "rendering": us(walls["render"]),
+                              "recording": us(walls["record"]), "contact_extraction": us(walls["contacts"]),
+                              "rendering": us(walls["render"]),
                               "loop": us(wall - sum(walls.values()))},
         "mujoco_us_per_step": {k.lower(): us(d.timer[getattr(mujoco.mjtTimer, "mjTIMER_" + k)].duration)
                                for k in STAGES},
@@ -156,6 +174,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--noslip", type=int, default=None, help="noslip_iterations (default: RobotConfig's)")
     ap.add_argument("--render", type=float, default=0.0, metavar="FPS",
                     help="also render video frames at this many per simulated second (explore: 1)")
+    ap.add_argument("--explore", action="store_true",
+                    help="the mapping explore crawl: six bumpers per unit, progress every 25 frames (add --render 1 "
+                         "for its video)")
     ap.add_argument("--baseline-ref", default=None, help="git ref to measure side by side (temporary worktree)")
     ap.add_argument("--runs", type=int, default=2, help="with --baseline-ref: runs of each, alternating")
     ap.add_argument("--_child", action="store_true", help=argparse.SUPPRESS)
@@ -168,7 +189,7 @@ def main(argv=None) -> dict:
         out = side_by_side(args.baseline_ref, args.runs, child)
         print(json.dumps(out))
         return out
-    out = measure(args.seconds, args.world, args.seed, args.rate, args.noslip, args.render)
+    out = measure(args.seconds, args.world, args.seed, args.rate, args.noslip, args.render, args.explore)
     if not args._child:
         _print(out)
     print(json.dumps(out))
