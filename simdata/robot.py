@@ -439,6 +439,17 @@ def index_model(model: mujoco.MjModel, n_units: int) -> RobotIndex:
         robot_geoms=np.array(sorted(geoms)), bumper_geoms=np.array(bumpers, dtype=np.int64), node_of_geom=node_of_geom)
 
 
+@dataclasses.dataclass
+class _Plan:
+    """Precomputed control periods of :meth:`Robot.run`: commands, gain rows, end pressures; ``pos`` is the next."""
+
+    valves: np.ndarray
+    rows: np.ndarray
+    pressure: np.ndarray
+    start: np.ndarray
+    pos: int = 0
+
+
 class Robot:
     """A compiled robot model with its force laws and pneumatic state.
 
@@ -492,6 +503,7 @@ class Robot:
         model.dof_damping[self._spin_dof] = config.spin_damping
         model.dof_armature[self._spin_dof] = config.spin_armature
         self._spin0 = self._spin_angle()
+        self._plan: _Plan | None = None
         self._spin_count = 0
         self._spin_every = max(1, int(round(SPIN_PERIOD / (self._substeps * model.opt.timestep))))
         a = self._mus_a
@@ -633,12 +645,23 @@ class Robot:
         v = v.reshape(self.config.n_units, 6)
         return v[:, :3].copy(), v[:, 3:].copy()
 
-    def run(self, valves) -> None:
+    def run(self, valves, ahead=None) -> None:
         """Run control periods back to back, ``valves`` ``(k, n_units, 2)``: one command per period.
 
         The same arithmetic, in the same order, as ``set_valves(valves[i]); step(substeps)`` for
         each i, but the pressures and muscle gains of all k periods are computed in one go, so
         Python only sets each period's gain rows between the ``mj_step`` calls.
+
+        Parameters
+        ----------
+        valves : (k, n_units, 2) array
+        ahead : (h, n_units, 2) array, optional
+            The commands expected for the periods after these (a valve schedule is known in
+            advance).  Pressures and gains of ``valves`` and ``ahead`` are then computed together,
+            in the same arithmetic, and later calls whose commands continue them use the rows
+            computed here: the pressure lag needs no state but the valves, so its per-period Python
+            is paid once per horizon.  A call whose commands or starting pressure differ
+            recomputes.
         """
         v = np.clip(np.asarray(valves, dtype=float), 0.0, 1.0)
         if v.ndim != 3 or v.shape[1:] != self.valves.shape:
@@ -648,24 +671,37 @@ class Robot:
                 self.set_valves(vi)
                 self.step(self._substeps)
             return
-        m, tau, k = self.model, self.config.pressure_tau, self._substeps
-        dt = k * m.opt.timestep
-        decay = np.exp(-dt / tau)
-        target = v * self.config.supply_pressure
-        mean = np.empty_like(target)
-        p = self.pressure
-        for i in range(len(v)):
-            gap = p - target[i]
-            mean[i] = target[i] + gap * (tau / dt) * (1.0 - decay)
-            p = target[i] + gap * decay
-        rows = self._gain_rows(mean)
-        prm, act = m.actuator_gainprm, self._mus_slice
-        for i in range(len(v)):
+        k = len(v)
+        if k == 0:
+            return
+        plan = self._plan
+        if not (plan is not None and plan.pos + k <= len(plan.valves)
+                and np.array_equal(plan.valves[plan.pos:plan.pos + k], v) and np.array_equal(plan.start, self.pressure)):
+            if ahead is not None and len(ahead):
+                v = np.concatenate([v, np.clip(np.asarray(ahead, dtype=float).reshape(-1, *v.shape[1:]), 0.0, 1.0)])
+            plan = self._plan = self._make_plan(v)
+        rows, substeps = plan.rows, self._substeps
+        prm, act = self.model.actuator_gainprm, self._mus_slice
+        for i in range(plan.pos, plan.pos + k):
             prm[act, :2] = rows[i]
-            self._step_period(k)
-        self.pressure = p
-        if len(v):
-            self.valves = v[-1]
+            self._step_period(substeps)
+        plan.pos += k
+        self.pressure = plan.start = plan.pressure[plan.pos - 1]
+        self.valves = plan.valves[plan.pos - 1]
+
+    def _make_plan(self, valves: np.ndarray) -> "_Plan":
+        """Pressures and gain rows of consecutive control periods ``valves`` (k, n, 2) from the current pressure."""
+        tau, k = self.config.pressure_tau, self._substeps
+        dt = k * self.model.opt.timestep
+        decay = np.exp(-dt / tau)
+        target = valves * self.config.supply_pressure
+        mean, after = np.empty_like(target), np.empty_like(target)
+        p = self.pressure
+        for i in range(len(valves)):
+            gap = p - target[i]
+            mean[i] = target[i] + gap * (tau / dt) * (1.0 - decay)  # mean of the exponential over the period
+            p = after[i] = target[i] + gap * decay  # its end value
+        return _Plan(valves=valves, rows=self._gain_rows(mean), pressure=after, start=self.pressure)
 
     def node_positions(self) -> np.ndarray:
         """World positions of all nodes, ``(n_units, 12, 3) float``, m."""

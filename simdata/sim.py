@@ -53,6 +53,10 @@ SQUEEZE_TIME = 0.3
 MAX_SQUEEZE = 0.006
 
 
+#: How far ahead :meth:`Simulation.advance` evaluates a batch schedule, s (50 frames of 20 ms).
+LOOKAHEAD = 1.0
+
+
 #: Without an explicit start, starts this far apart after the world's own are tried in turn, m.
 DEFAULT_START_STEP = 0.05
 
@@ -181,6 +185,7 @@ class Simulation:
             self.is_floor[fid] = True
         self._free_adr = m.jnt_qposadr[np.flatnonzero(m.jnt_type == mujoco.mjtJoint.mjJNT_FREE)]
         self._clearance_points = self._geom_samples()
+        self._ahead = None  # (schedule, period start times, valve commands) of a batch schedule, see advance
         self.t0 = self.data.time  # so that a divergence while settling reports its time
         self._settle(settle, candidates)
         self.t0 = self.data.time
@@ -311,16 +316,35 @@ class Simulation:
         return self.data.time - self.t0
 
     def advance(self, duration: float) -> None:
-        """Run the schedule for ``duration`` s (rounded to whole control periods), then check."""
-        h = self.model.opt.timestep
-        t, times = self.data.time, []
-        for _ in range(max(1, int(round(duration / (self._substeps * h))))):
-            times.append(t - self.t0)  # the episode time each period starts at, as mj_step will count it
-            for _ in range(self._substeps):
-                t += h
-        batch = getattr(self.schedule, "batch", None)  # e.g. TravellingWave.batch: all periods in one call
-        self.robot.run(batch(times) if batch is not None else [self.schedule(x) for x in times])
+        """Run the schedule for ``duration`` s (rounded to whole control periods), then check.
+
+        A schedule with a ``batch(times)`` method (``TravellingWave``) is evaluated
+        :data:`LOOKAHEAD` s ahead in one call and handed to :meth:`Robot.run` as ``ahead``, so the
+        pressures and gains of later calls are already computed (the same numbers).
+        """
+        n = max(1, int(round(duration / (self._substeps * self.model.opt.timestep))))
+        times = self._period_times(n)
+        batch = getattr(self.schedule, "batch", None)
+        if batch is None:
+            self.robot.run([self.schedule(x) for x in times])
+        else:
+            la = self._ahead  # (schedule, times, commands) still ahead
+            if la is None or la[0] is not self.schedule or la[1][:n] != times:
+                t_la = self._period_times(max(n, int(round(LOOKAHEAD / (self._substeps * self.model.opt.timestep)))))
+                la = (self.schedule, t_la, batch(t_la))
+            self.robot.run(la[2][:n], ahead=la[2][n:])
+            self._ahead = (la[0], la[1][n:], la[2][n:])
         self.check()
+
+    def _period_times(self, n: int) -> list:
+        """Episode times at which the next ``n`` control periods start, as ``mj_step`` will count them."""
+        h, k = self.model.opt.timestep, self._substeps
+        t, times = self.data.time, []
+        for _ in range(n):
+            times.append(t - self.t0)
+            for _ in range(k):
+                t += h
+        return times
 
     def check(self) -> None:
         """Raise :class:`SimulationDiverged` on non-finite state, MuJoCo warnings, absurd speed or,
