@@ -79,6 +79,8 @@ def _euler(spec):
 VARIANTS["euler"] = {"_spec": _euler}
 VARIANTS["base_ns2"] = {"noslip_iterations": 2}
 VARIANTS["base_ns3"] = {"noslip_iterations": 3}
+VARIANTS["imp100_ns0"] = {"noslip_iterations": 0, "impratio": 100.0}
+VARIANTS["imp30_ns0"] = {"noslip_iterations": 0, "impratio": 30.0}
 VARIANTS["dt5_ns0"] = {"timestep": 0.005, "noslip_iterations": 0}
 VARIANTS["base_ns0"] = {"noslip_iterations": 0}
 for _mm in (0.1, 0.2, 0.5):

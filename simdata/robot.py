@@ -516,10 +516,10 @@ class Robot:
         body frame is right-handed, z the axis) and cos = r . bx; r's axial part drops out of both.
         """
         d, b = self.data, self._body_rows
-        xm = d.xmat[b]  # (6n, 9) row-major: body x is columns 0, 3, 6, body y 1, 4, 7
         p = d.xpos[b].reshape(self.config.n_units, 6, 3)
         r = (p - p.mean(axis=1, keepdims=True)).reshape(-1, 3)
-        return np.arctan2(-np.einsum("ij,ij->i", r, xm[:, 1::3]), np.einsum("ij,ij->i", r, xm[:, 0::3]))
+        c = np.einsum("ij,ijk->ik", r, d.xmat[b].reshape(-1, 3, 3))  # r . (body x, y, z) per strut
+        return np.arctan2(-c[:, 1], c[:, 0])
 
     def _hold_spin(self) -> None:
         """Torsional spring on each strut's spin dof toward its rest angle (held over a control period)."""
