@@ -1,5 +1,6 @@
 """The episode runner over every registered world: builds, steps, no warnings, deterministic, clear errors."""
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -186,3 +187,24 @@ def test_contact_truth_agrees_with_mujoco_on_a_frame():
         nk = np.array(sides[k])
         assert ct["bilateral"][k] == (len(nk) >= 2 and np.min(nk @ nk.T) < -0.5)
     assert np.all(ct["penetration"] >= 0) and ct["penetration"].max() < 3e-3
+
+
+def test_lookahead_and_batch_schedule_change_nothing():
+    """The batched schedule, the planned pressures and gains and a sleeping static world are pure speed:
+    the same state, bit for bit, as a plain per-period schedule, over advances of mixed lengths."""
+    states = []
+    for schedule in (WAVE, lambda t: WAVE(t)):  # the lambda has no batch: no lookahead, no plan reuse
+        sim = Simulation(worlds.make_world("walls", seed=3), schedule, settle=0.5)
+        for duration in (0.02, 0.1, 0.04, 0.5, 0.0066, 0.02):
+            sim.advance(duration)
+        states.append((sim.data.qpos.copy(), sim.robot.pressure.copy(), sim.model.actuator_gainprm.copy()))
+    for a, b in zip(*states):
+        np.testing.assert_array_equal(a, b)
+    assert sim.model.opt.enableflags & mujoco.mjtEnableBit.mjENBL_SLEEP
+    assert sim.data.ntree_awake == sim.model.ntree  # the robot never sleeps
+
+
+def test_batch_schedule_equals_calls():
+    times = np.linspace(-0.5, 7.0, 997)
+    for wave in (WAVE, gait.TravellingWave(5, 1.0, 0.0), gait.TravellingWave(3, 0.3, 0.2, reverse=True)):
+        np.testing.assert_array_equal(wave.batch(times), np.array([wave(t) for t in times]))
