@@ -508,6 +508,17 @@ class Robot:
         self._spin_every = max(1, int(round(SPIN_PERIOD / (self._substeps * model.opt.timestep))))
         a = self._mus_a
         self._mus_slice = slice(int(a[0]), int(a[0]) + len(a)) if np.array_equal(a, np.arange(a[0], a[0] + len(a))) else a
+        # views into MuJoCo's buffers where the rows are contiguous (they are; the buffers live as
+        # long as model and data): no new wrapper and no gather per control period
+        sd = self._spin_dof
+        spin = slice(int(sd[0]), int(sd[0]) + 6 * len(sd), 6) if np.array_equal(sd, sd[0] + 6 * np.arange(len(sd))) else None
+        self._views = {
+            "imu": data.sensordata[self._imu_adr] if isinstance(self._imu_adr, slice) else None,
+            "gain": model.actuator_gainprm[self._mus_slice, :2] if isinstance(self._mus_slice, slice) else None,
+            "spin": data.qfrc_applied[spin] if spin is not None else None,
+            "xpos": data.xpos[self._body_rows] if isinstance(self._body_rows, slice) else None,
+            "xmat": data.xmat[self._body_rows] if isinstance(self._body_rows, slice) else None,
+        }
 
     def _spin_angle(self) -> np.ndarray:
         """Each strut's spin: angle of its body x about its axis from the unit's outward radial, (6n,) rad.
@@ -515,16 +526,24 @@ class Robot:
         With r the strut's offset from its unit's centre, sin = (r x bx) . axis = -r . by (the
         body frame is right-handed, z the axis) and cos = r . bx; r's axial part drops out of both.
         """
-        d, b = self.data, self._body_rows
-        p = d.xpos[b].reshape(self.config.n_units, 6, 3)
+        views = getattr(self, "_views", None)
+        if views is None or views["xpos"] is None:
+            xpos, xmat = self.data.xpos[self._body_rows], self.data.xmat[self._body_rows]
+        else:
+            xpos, xmat = views["xpos"], views["xmat"]
+        p = xpos.reshape(self.config.n_units, 6, 3)
         r = (p - p.mean(axis=1, keepdims=True)).reshape(-1, 3)
-        c = np.einsum("ij,ijk->ik", r, d.xmat[b].reshape(-1, 3, 3))  # r . (body x, y, z) per strut
+        c = np.einsum("ij,ijk->ik", r, xmat.reshape(-1, 3, 3))  # r . (body x, y, z) per strut
         return np.arctan2(-c[:, 1], c[:, 0])
 
     def _hold_spin(self) -> None:
         """Torsional spring on each strut's spin dof toward its rest angle (held over a control period)."""
         err = np.remainder(self._spin_angle() - self._spin0 + np.pi, 2.0 * np.pi) - np.pi
-        self.data.qfrc_applied[self._spin_dof] = -self.config.spin_stiffness * err
+        view = self._views["spin"]
+        if view is not None:
+            view[:] = -self.config.spin_stiffness * err
+        else:
+            self.data.qfrc_applied[self._spin_dof] = -self.config.spin_stiffness * err
 
     def set_valves(self, valves) -> None:
         """Valve commands, ``(n_units, 2)`` of 0/1 (or fractions of the supply pressure)."""
@@ -623,7 +642,8 @@ class Robot:
             self._hold_spin()
         self._spin_count += 1
         mujoco.mj_step(self.model, self.data, nstep=k)
-        self._imu_sum += self.data.sensordata[self._imu_adr]  # the IMU's internal samples, one per period
+        imu = self._views["imu"]
+        self._imu_sum += self.data.sensordata[self._imu_adr] if imu is None else imu  # one internal sample per period
         self._imu_n += 1
 
     def imu(self) -> tuple[np.ndarray, np.ndarray]:
@@ -680,10 +700,13 @@ class Robot:
             if ahead is not None and len(ahead):
                 v = np.concatenate([v, np.clip(np.asarray(ahead, dtype=float).reshape(-1, *v.shape[1:]), 0.0, 1.0)])
             plan = self._plan = self._make_plan(v)
-        rows, substeps = plan.rows, self._substeps
+        rows, substeps, gain = plan.rows, self._substeps, self._views["gain"]
         prm, act = self.model.actuator_gainprm, self._mus_slice
         for i in range(plan.pos, plan.pos + k):
-            prm[act, :2] = rows[i]
+            if gain is not None:
+                gain[...] = rows[i]
+            else:
+                prm[act, :2] = rows[i]
             self._step_period(substeps)
         plan.pos += k
         self.pressure = plan.start = plan.pressure[plan.pos - 1]
