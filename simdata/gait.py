@@ -55,7 +55,18 @@ class TravellingWave:
         return self.batch(np.array([t], dtype=float))[0]
 
     def batch(self, times) -> np.ndarray:
-        """The commands at several times at once, ``(k, n_units, 2)``: ``[self(t) for t in times]``."""
+        """The commands at several times at once: the same values as ``[self(t) for t in times]``.
+
+        Parameters
+        ----------
+        times : (k,) float
+            Times, s.
+
+        Returns
+        -------
+        (k, n_units, 2) float
+            Valve commands, 0 or 1 (column 0 Pattern 1, column 1 Pattern 2).
+        """
         # unit at wave position j extends during [j ΔT, (j + 1) ΔT) of every cycle, plus Δt after
         # (Δt >= ΔT keeps several units extended at once, as the paper's ΔT = 0.2 s, Δt = 0.4 s run)
         n = self.n_units
