@@ -11,8 +11,10 @@ step time on the same states.
 ``--baseline-ref REF`` also measures a git ref of this repository side by side: it checks REF
 out into a temporary ``git worktree``, runs this same script there and here in subprocesses
 (``PYTHONPATH`` pointed at each tree), alternating A B B A ..., and prints both real-time
-factors (median over the runs) and their ratio.  Timings on a shared machine are noisy: only
-the interleaved ratio is meaningful.
+factors (median over the runs) and their ratio, also per CPU second of each process (simulated s
+per ``time.process_time()`` s: the time the scheduler gave other processes drops out, their cache
+pollution does not).  Timings on a shared machine are noisy: only the interleaved ratios are
+meaningful.
 
     .venv/bin/python bench/sim_speed.py [--seconds 20] [--world cave] [--seed 0] [--noslip 5]
     .venv/bin/python bench/sim_speed.py --baseline-ref 372baad --runs 4 --noslip 0
@@ -67,7 +69,7 @@ def measure(seconds: float, world: str, seed: int, rate: float, noslip: int | No
     walls = dict(advance=0.0, record=0.0, contacts=0.0, render=0.0)
     frames, n_samples = [], int(round(seconds * rate))
     render_every = max(1, int(round(rate / render_fps))) if writer else 0
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     for i in range(n_samples):
         t0 = time.perf_counter()
         sim.advance(1.0 / rate)
@@ -91,7 +93,7 @@ def measure(seconds: float, world: str, seed: int, rate: float, noslip: int | No
         walls["record"] += t2 - t1
         walls["contacts"] += t3 - t2
         walls["render"] += t4 - t3
-    wall = time.perf_counter() - t_start
+    wall, cpu = time.perf_counter() - t_start, time.process_time() - cpu_start
     if writer:
         writer.close()
     steps = d.timer[mujoco.mjtTimer.mjTIMER_STEP].number
@@ -101,6 +103,9 @@ def measure(seconds: float, world: str, seed: int, rate: float, noslip: int | No
         "world": world, "seed": seed, "explore": explore, "noslip_iterations": int(m.opt.noslip_iterations),
         "simulated_s": round(sim.time, 3), "wall_s": round(wall, 3),
         "real_time_factor": round(sim.time / wall, 2),
+        # simulated s per CPU s of this process: what remains of the speed when other processes
+        # take the cores (their cache pollution still counts; threads of other libraries would too)
+        "cpu_real_time_factor": round(sim.time / cpu, 2),
         "us_per_step": us(wall),
         "mj_step_us": us(step_s),
         "overhead_over_mj_step": round(wall / step_s - 1.0, 3),
@@ -146,22 +151,29 @@ def side_by_side(ref: str, runs: int, argv: list[str]) -> dict:
             for who in order:
                 out = _child(REPO if who == "this" else tmp, argv)
                 results[who].append(out)
-                print(f"run {r} {who:>8}: RTF {out['real_time_factor']:6.2f}  {out['us_per_step']:6.1f} us/step  "
+                print(f"run {r} {who:>8}: RTF {out['real_time_factor']:6.2f} (CPU {out.get('cpu_real_time_factor', 0):6.2f})  "
+                      f"{out['us_per_step']:6.1f} us/step  "
                       f"mj_step {out['mj_step_us']:6.1f}  overhead {100 * out['overhead_over_mj_step']:4.0f} %",
                       flush=True)
     finally:
         subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(tmp)], check=False,
                        capture_output=True)
     med = {who: float(np.median([o["real_time_factor"] for o in outs])) for who, outs in results.items()}
+    cpu = {who: float(np.median([o["cpu_real_time_factor"] for o in outs])) for who, outs in results.items()}
     for who, outs in results.items():
         _print(outs[int(np.argsort([o["real_time_factor"] for o in outs])[len(outs) // 2])],
                f"{who} ({'HEAD' if who == 'this' else ref}), median run")
     summary = {"baseline_ref": ref, "runs": runs, "rtf_this": med["this"], "rtf_baseline": med["baseline"],
                "ratio": round(med["this"] / med["baseline"], 3),
+               "cpu_ratio": round(cpu["this"] / cpu["baseline"], 3),
+               "cpu_ratios_per_pair": [round(a["cpu_real_time_factor"] / b["cpu_real_time_factor"], 3)
+                                       for a, b in zip(results["this"], results["baseline"])],
                "ratios_per_pair": [round(a["real_time_factor"] / b["real_time_factor"], 3)
                                    for a, b in zip(results["this"], results["baseline"])]}
     print(f"\nreal-time factor: this {med['this']:.2f}, {ref} {med['baseline']:.2f}: ratio {summary['ratio']:.2f} "
           f"(per pair {summary['ratios_per_pair']})")
+    print(f"per CPU second of the process: this {cpu['this']:.2f}, {ref} {cpu['baseline']:.2f}: ratio "
+          f"{summary['cpu_ratio']:.2f} (per pair {summary['cpu_ratios_per_pair']})")
     return summary
 
 
