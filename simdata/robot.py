@@ -248,6 +248,7 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
             mid = 0.5 * (pa + pb)
             Rb = _strut_rotation(pa, pb)
             body = spec.worldbody.add_body(name=_name(k, f"strut{t6.STRUT_NAMES[s]}"), pos=mid, quat=_quat(Rb))
+            body.sleep = mujoco.mjtSleepPolicy.mjSLEEP_NEVER  # see configure_options: only the static world "sleeps"
             body.add_freejoint()
             half = Rb.T @ (0.5 * (pb - pa))  # body frame: z along the strut
             body.add_geom(default=cls, name=_name(k, f"rod{t6.STRUT_NAMES[s]}"), type=mujoco.mjtGeom.mjGEOM_CAPSULE,
@@ -394,6 +395,11 @@ def configure_options(spec: mujoco.MjSpec, config: RobotConfig) -> None:
     spec.option.noslip_iterations = config.noslip_iterations
     # solref time constants as configured (5 ms), not clamped to 2 timesteps (docs/robot.md "Time step")
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_REFSAFE
+    # MuJoCo's sleep machinery also skips the static world's geoms in mj_kinematics (their poses
+    # are computed once): ~25 us per step with 1876 wall tiles.  The robot's trees are marked
+    # mjSLEEP_NEVER (add_robot), so nothing ever falls asleep and the dynamics are bit-identical
+    # (docs/robot.md, "Speed").
+    spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_SLEEP
 
 
 def index_model(model: mujoco.MjModel, n_units: int) -> RobotIndex:
@@ -431,6 +437,17 @@ def index_model(model: mujoco.MjModel, n_units: int) -> RobotIndex:
         muscle_tendons=np.array([[ids(o.mjOBJ_TENDON, p) for p in u] for u in mus]),
         muscle_actuators=np.array([[ids(o.mjOBJ_ACTUATOR, p) for p in u] for u in mus]),
         robot_geoms=np.array(sorted(geoms)), bumper_geoms=np.array(bumpers, dtype=np.int64), node_of_geom=node_of_geom)
+
+
+@dataclasses.dataclass
+class _Plan:
+    """Precomputed control periods of :meth:`Robot.run`: commands, gain rows, end pressures; ``pos`` is the next."""
+
+    valves: np.ndarray
+    rows: np.ndarray
+    pressure: np.ndarray
+    start: np.ndarray
+    pos: int = 0
 
 
 class Robot:
@@ -480,14 +497,28 @@ class Robot:
         # a strut's spin about its own axis is a null mode of the model (threads and muscles attach
         # on the axis); the real tip component holds them off-axis: a torsional hold on that dof
         self._bodies = self.idx.strut_bodies.ravel()
+        b = self._bodies  # a slice where the strut bodies are contiguous (they are): no gather
+        self._body_rows = slice(int(b[0]), int(b[0]) + len(b)) if np.array_equal(b, np.arange(b[0], b[0] + len(b))) else b
         self._spin_dof = model.jnt_dofadr[model.body_jntadr[self._bodies]] + 5
         model.dof_damping[self._spin_dof] = config.spin_damping
         model.dof_armature[self._spin_dof] = config.spin_armature
         self._spin0 = self._spin_angle()
+        self._plan: _Plan | None = None
         self._spin_count = 0
         self._spin_every = max(1, int(round(SPIN_PERIOD / (self._substeps * model.opt.timestep))))
         a = self._mus_a
         self._mus_slice = slice(int(a[0]), int(a[0]) + len(a)) if np.array_equal(a, np.arange(a[0], a[0] + len(a))) else a
+        # views into MuJoCo's buffers where the rows are contiguous (they are; the buffers live as
+        # long as model and data): no new wrapper and no gather per control period
+        sd = self._spin_dof
+        spin = slice(int(sd[0]), int(sd[0]) + 6 * len(sd), 6) if np.array_equal(sd, sd[0] + 6 * np.arange(len(sd))) else None
+        self._views = {
+            "imu": data.sensordata[self._imu_adr] if isinstance(self._imu_adr, slice) else None,
+            "gain": model.actuator_gainprm[self._mus_slice, :2] if isinstance(self._mus_slice, slice) else None,
+            "spin": data.qfrc_applied[spin] if spin is not None else None,
+            "xpos": data.xpos[self._body_rows] if isinstance(self._body_rows, slice) else None,
+            "xmat": data.xmat[self._body_rows] if isinstance(self._body_rows, slice) else None,
+        }
 
     def _spin_angle(self) -> np.ndarray:
         """Each strut's spin: angle of its body x about its axis from the unit's outward radial, (6n,) rad.
@@ -495,16 +526,24 @@ class Robot:
         With r the strut's offset from its unit's centre, sin = (r x bx) . axis = -r . by (the
         body frame is right-handed, z the axis) and cos = r . bx; r's axial part drops out of both.
         """
-        d = self.data
-        xm = d.xmat[self._bodies].reshape(-1, 3, 3)
-        p = d.xpos[self._bodies].reshape(self.config.n_units, 6, 3)
+        views = getattr(self, "_views", None)
+        if views is None or views["xpos"] is None:
+            xpos, xmat = self.data.xpos[self._body_rows], self.data.xmat[self._body_rows]
+        else:
+            xpos, xmat = views["xpos"], views["xmat"]
+        p = xpos.reshape(self.config.n_units, 6, 3)
         r = (p - p.mean(axis=1, keepdims=True)).reshape(-1, 3)
-        return np.arctan2(-np.einsum("ij,ij->i", r, xm[:, :, 1]), np.einsum("ij,ij->i", r, xm[:, :, 0]))
+        c = np.einsum("ij,ijk->ik", r, xmat.reshape(-1, 3, 3))  # r . (body x, y, z) per strut
+        return np.arctan2(-c[:, 1], c[:, 0])
 
     def _hold_spin(self) -> None:
         """Torsional spring on each strut's spin dof toward its rest angle (held over a control period)."""
         err = np.remainder(self._spin_angle() - self._spin0 + np.pi, 2.0 * np.pi) - np.pi
-        self.data.qfrc_applied[self._spin_dof] = -self.config.spin_stiffness * err
+        view = self._views["spin"]
+        if view is not None:
+            view[:] = -self.config.spin_stiffness * err
+        else:
+            self.data.qfrc_applied[self._spin_dof] = -self.config.spin_stiffness * err
 
     def set_valves(self, valves) -> None:
         """Valve commands, ``(n_units, 2)`` of 0/1 (or fractions of the supply pressure)."""
@@ -542,19 +581,29 @@ class Robot:
         muscle shortens (the static model's factor), T / c while it is pulled out, and anything
         in between while it sticks.  ``"factor"`` applies c T always.
         """
-        a0, a1 = self._eq10_terms(pressure)
         self.model.actuator_gainprm[self._mus_a, :2] = self._gain_rows(pressure)
         if self.config.muscle_friction == "coulomb":
+            a0, a1 = self._eq10_terms(pressure)
             c = self.capstan
             tension = np.maximum(a0 + a1 * self.muscle_lengths().ravel(), 0.0)
             self.model.tendon_frictionloss[self._mus_t] = 0.5 * (1.0 / c - c) * tension
 
     def _gain_rows(self, pressure: np.ndarray) -> np.ndarray:
         """Affine gains (gainprm[0], gainprm[1]) of every muscle actuator, ``(..., 6 n, 2)``, at
-        ``pressure`` ``(..., n, 2)`` Pa."""
-        a0, a1 = self._eq10_terms(pressure)
-        a0 = a0 + a1 * self.muscle_route_offset  # the tendon is the route less 2L
-        return np.stack([-self.pull_scale * a0, -self.pull_scale * a1], axis=-1)
+        ``pressure`` ``(..., n, 2)`` Pa.
+
+        The arithmetic of :meth:`_eq10_terms` per valve set, then repeated for its 6 muscles
+        (the same numbers, a sixth of the operations).
+        """
+        p = np.asarray(pressure, dtype=float)
+        gmax, rmax = self.muscle.params(p.reshape(*p.shape[:-2], -1))
+        on = (gmax > 0) & (rmax > 0)
+        r = np.where(on, rmax, 1.0)
+        g = np.where(on, gmax, 0.0)
+        a1 = g / (r * self.muscle_rest_length)
+        a0 = g * (1.0 - 1.0 / r) + a1 * self.muscle_route_offset  # the tendon is the route less 2L
+        c = self.pull_scale
+        return np.repeat(np.stack([-c * a0, -c * a1], axis=-1), 6, axis=-2)
 
     def muscle_lengths(self) -> np.ndarray:
         """Each muscle's 4/3 route length (2L plus its triangle's two threads), ``(n_units, 2, 6) float``, m."""
@@ -593,7 +642,8 @@ class Robot:
             self._hold_spin()
         self._spin_count += 1
         mujoco.mj_step(self.model, self.data, nstep=k)
-        self._imu_sum += self.data.sensordata[self._imu_adr]  # the IMU's internal samples, one per period
+        imu = self._views["imu"]
+        self._imu_sum += self.data.sensordata[self._imu_adr] if imu is None else imu  # one internal sample per period
         self._imu_n += 1
 
     def imu(self) -> tuple[np.ndarray, np.ndarray]:
@@ -615,12 +665,23 @@ class Robot:
         v = v.reshape(self.config.n_units, 6)
         return v[:, :3].copy(), v[:, 3:].copy()
 
-    def run(self, valves) -> None:
+    def run(self, valves, ahead=None) -> None:
         """Run control periods back to back, ``valves`` ``(k, n_units, 2)``: one command per period.
 
         The same arithmetic, in the same order, as ``set_valves(valves[i]); step(substeps)`` for
         each i, but the pressures and muscle gains of all k periods are computed in one go, so
         Python only sets each period's gain rows between the ``mj_step`` calls.
+
+        Parameters
+        ----------
+        valves : (k, n_units, 2) array
+        ahead : (h, n_units, 2) array, optional
+            The commands expected for the periods after these (a valve schedule is known in
+            advance).  Pressures and gains of ``valves`` and ``ahead`` are then computed together,
+            in the same arithmetic, and later calls whose commands continue them use the rows
+            computed here: the pressure lag needs no state but the valves, so its per-period Python
+            is paid once per horizon.  A call whose commands or starting pressure differ
+            recomputes.
         """
         v = np.clip(np.asarray(valves, dtype=float), 0.0, 1.0)
         if v.ndim != 3 or v.shape[1:] != self.valves.shape:
@@ -630,24 +691,40 @@ class Robot:
                 self.set_valves(vi)
                 self.step(self._substeps)
             return
-        m, tau, k = self.model, self.config.pressure_tau, self._substeps
-        dt = k * m.opt.timestep
+        k = len(v)
+        if k == 0:
+            return
+        plan = self._plan
+        if not (plan is not None and plan.pos + k <= len(plan.valves)
+                and np.array_equal(plan.valves[plan.pos:plan.pos + k], v) and np.array_equal(plan.start, self.pressure)):
+            if ahead is not None and len(ahead):
+                v = np.concatenate([v, np.clip(np.asarray(ahead, dtype=float).reshape(-1, *v.shape[1:]), 0.0, 1.0)])
+            plan = self._plan = self._make_plan(v)
+        rows, substeps, gain = plan.rows, self._substeps, self._views["gain"]
+        prm, act = self.model.actuator_gainprm, self._mus_slice
+        for i in range(plan.pos, plan.pos + k):
+            if gain is not None:
+                gain[...] = rows[i]
+            else:
+                prm[act, :2] = rows[i]
+            self._step_period(substeps)
+        plan.pos += k
+        self.pressure = plan.start = plan.pressure[plan.pos - 1]
+        self.valves = plan.valves[plan.pos - 1]
+
+    def _make_plan(self, valves: np.ndarray) -> "_Plan":
+        """Pressures and gain rows of consecutive control periods ``valves`` (k, n, 2) from the current pressure."""
+        tau, k = self.config.pressure_tau, self._substeps
+        dt = k * self.model.opt.timestep
         decay = np.exp(-dt / tau)
-        target = v * self.config.supply_pressure
-        mean = np.empty_like(target)
+        target = valves * self.config.supply_pressure
+        mean, after = np.empty_like(target), np.empty_like(target)
         p = self.pressure
-        for i in range(len(v)):
+        for i in range(len(valves)):
             gap = p - target[i]
-            mean[i] = target[i] + gap * (tau / dt) * (1.0 - decay)
-            p = target[i] + gap * decay
-        rows = self._gain_rows(mean)
-        prm, act = m.actuator_gainprm, self._mus_slice
-        for i in range(len(v)):
-            prm[act, :2] = rows[i]
-            self._step_period(k)
-        self.pressure = p
-        if len(v):
-            self.valves = v[-1]
+            mean[i] = target[i] + gap * (tau / dt) * (1.0 - decay)  # mean of the exponential over the period
+            p = after[i] = target[i] + gap * decay  # its end value
+        return _Plan(valves=valves, rows=self._gain_rows(mean), pressure=after, start=self.pressure)
 
     def node_positions(self) -> np.ndarray:
         """World positions of all nodes, ``(n_units, 12, 3) float``, m."""
