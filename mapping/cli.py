@@ -119,6 +119,27 @@ def _contact_train(args) -> int:
     return 0
 
 
+def _motion_train(args) -> int:
+    from simdata.dataset import DatasetError
+
+    from .motion import train_motion
+
+    def show(epoch, n, val):
+        print(f"epoch {epoch}/{n} val nll {val:.3f}", flush=True)
+
+    try:
+        r = train_motion(args.data, args.out, sensors=args.sensors, target=args.target, epochs=args.epochs,
+                         seed=args.seed, progress=show)
+    except (DatasetError, ValueError, FileNotFoundError) as exc:
+        print(f"mapping motion-train: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"val rmse (deg x3, mm x3) {[round(v, 3) for v in r['val_rmse_deg_mm']]}; zero-motion "
+          f"{[round(v, 3) for v in r['zero_motion_rmse_deg_mm']]}; within 1 / 2 sigma "
+          f"{r['within_1_sigma']:.2f} / {r['within_2_sigma']:.2f}")
+    print(f"wrote {args.out}")
+    return 0
+
+
 def _report(args) -> int:
     from .explore import ExploreError, load_run
     from .report import write_report
@@ -174,6 +195,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=25)
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_contact_train)
+    p = sub.add_parser("motion-train", help="train a learned pad or motion model on datasets' true unit poses")
+    p.add_argument("--data", type=Path, nargs="+", required=True, help="one or more datasets (train / val splits)")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--target", choices=("pad", "motion"), default="pad",
+                   help="pad: an anchored unit's slip beyond its pad fit; motion: every unit's motion (default pad)")
+    p.add_argument("--sensors", choices=("all", "touch"), default="all", help="with the IMU or without (default all)")
+    p.add_argument("--epochs", type=int, default=25)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_motion_train)
     p = sub.add_parser("report", help="compare several explore runs in one page")
     p.add_argument("dirs", nargs="+", help="explore output folders")
     p.add_argument("--out", type=Path, help="where to write comparison.html (default: beside the first run)")
