@@ -63,8 +63,10 @@ class SmootherConfig:
 
     keyframe_rate: float = 10.0
     """Keyframes per second (the surface is sampled at 10 Hz too)."""
-    node_sigma: float = 1.0e-3
-    """Per-node sigma of a recognised shape where the recogniser gives none, m."""
+    node_sigma: float = 2.5e-3
+    """Per-node sigma of a recognised shape where the recogniser gives none, m (the shipped LSTM's
+    mean node error is 1.6-1.7 mm on the development crawls, with heavier tails; 1.0 mm gave 25.5 /
+    13.5 % drift there, 2.5 mm 17.7 / 13.9 %)."""
     pad_sigma: float = 1.0e-3
     """Pad-node motion allowed per keyframe interval while anchored, m."""
     pad_rot_sigma: float = 1.0 * DEG
