@@ -100,6 +100,18 @@ class SmootherConfig:
     """Bias random walk, rad/s per sqrt(s) (default: the IMU model's)."""
     bias_segment_s: float = 10.0
     """Duration over which a gyro bias is held constant, s."""
+    map_factors: bool = False
+    """Follow-the-leader map factors (a second pass; see :func:`associate`)."""
+    map_every_s: float = 0.5
+    """Period of the map samples of each anchored unit, s."""
+    map_sigma: float = 2.0e-3
+    """Point-to-plane sigma of a map factor (pad shape, wall roughness), m."""
+    map_radius: float = 0.015
+    """A trailing pad point is linked to the nearest earlier pad point within this, m (first-pass estimate)."""
+    map_min_lag_s: float = 2.0
+    """Only pad points at least this much earlier count as 'the map so far', s."""
+    pad_reach: float = 0.0248
+    """Radial offset from a pad node to the wall, m (``mapping.explore.EFFECTIVE_PAD_REACH``)."""
     kernel: str = "huber"
     """Robust kernel of the pad, learned-motion and IMU factors: ``huber`` (convex) or ``cauchy``."""
     huber_k: float = 1.345
@@ -112,14 +124,16 @@ class SmootherConfig:
     def __post_init__(self):
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if (v is None and f.name.startswith("gyro_bias")) or f.name in ("use_gyro", "pad_slip", "kernel"):
+            if (v is None and f.name.startswith("gyro_bias")) or f.name in ("use_gyro", "pad_slip", "kernel",
+                                                                                  "map_factors"):
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"SmootherConfig.{f.name} must be a finite number >= 0, got {v!r}")
         if self.kernel not in ("huber", "cauchy"):
             raise ValueError(f"SmootherConfig.kernel must be 'huber' or 'cauchy', got {self.kernel!r}")
         for name in ("keyframe_rate", "node_sigma", "pad_sigma", "free_sigma", "free_rot_sigma", "gravity_sigma",
-                     "gyro_sigma", "spin_sigma", "imu_interval_s", "relinearize_threshold", "bias_segment_s", "huber_k", "update_every_s"):
+                     "gyro_sigma", "spin_sigma", "imu_interval_s", "relinearize_threshold", "map_every_s", "map_sigma",
+                     "map_radius", "bias_segment_s", "huber_k", "update_every_s"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"SmootherConfig.{name} must be > 0")
 
@@ -250,6 +264,107 @@ def _yaw_error(yaw_meas: float, up_dt: np.ndarray):
     return error
 
 
+def pad_wall_points(shapes: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """Wall points of the pad nodes in the unit frame and their inward normals: ``(..., 6, 3)`` each.
+
+    As :func:`mapping.contacts.contacts_from_nodes`: each pad node pushed out by ``reach`` along
+    its radial direction from the unit's axis (z of the unit frame).
+    """
+    p = np.asarray(shapes, dtype=float)[..., WAIST_NODES, :]
+    radial = p.copy()
+    radial[..., 2] = 0.0
+    radial /= np.maximum(np.linalg.norm(radial, axis=-1, keepdims=True), 1e-12)
+    return p + reach * radial, -radial
+
+
+def associate(S: np.ndarray, contact_k: np.ndarray, Rk: np.ndarray, tk: np.ndarray, idx: np.ndarray, rate: float,
+              cfg: SmootherConfig) -> list:
+    """Follow-the-leader links from a first-pass estimate: each trailing pad point to the map so far.
+
+    Every ``map_every_s`` each unit anchored with probability >= 0.5 is a *sample*: its six pad
+    wall points, its cross-section centre (their mean) and radius (their mean distance from its
+    axis).  A trailing pad point is linked to the nearest pad point of an earlier sample (at least
+    ``map_min_lag_s`` before, any unit) within ``map_radius`` whose normal agrees (cos > 0.8): the
+    two units pressed the same stretch of wall, so the trailing point must lie on the wall's
+    tangent plane there.  The wall normal is the leader's inward radial direction tilted by the
+    local slope of the passage radius along its axis, fitted to the samples of the map so far
+    within 40 mm, so a passage whose radius changes constrains the along-track position too.
+
+    Returns
+    -------
+    list of (j_trailing, unit, j_leader, unit_leader, p (3,), q (3,), n (3,))
+        Pad points in their units' frames and the wall normal in the world.
+    """
+    from scipy.spatial import cKDTree
+
+    K, U = S.shape[:2]
+    step = max(1, int(round(cfg.map_every_s * cfg.keyframe_rate)))
+    js = np.arange(step, K, step)
+    wall, normal = pad_wall_points(S[js], cfg.pad_reach)  # (n, U, 6, 3) unit frame
+    Wp = np.einsum("juab,jucb->juca", Rk[js], wall) + tk[js][:, :, None, :]
+    Wn = np.einsum("juab,jucb->juca", Rk[js], normal)
+    axis = Rk[js][..., :, 2]  # (n, U, 3) unit axes in the world
+    on = contact_k[js] >= 0.5  # (n, U)
+    jj, uu = np.nonzero(on)
+    if len(jj) == 0:
+        return []
+    centre = Wp[jj, uu].mean(axis=1)  # (m, 3) per sample
+    ax = axis[jj, uu]
+    rel = Wp[jj, uu] - centre[:, None, :]
+    rel -= np.sum(rel * ax[:, None, :], axis=-1, keepdims=True) * ax[:, None, :]
+    radius = np.linalg.norm(rel, axis=-1).mean(axis=1)
+    time = idx[js[jj]] / rate
+    pts = Wp[jj, uu].reshape(-1, 3)
+    nrm = Wn[jj, uu].reshape(-1, 3)
+    sample = np.repeat(np.arange(len(jj)), 6)
+    node = np.tile(np.arange(6), len(jj))
+    tree = cKDTree(pts)
+    ctree = cKDTree(centre)
+    links = []
+    for i, neigh in enumerate(tree.query_ball_point(pts, cfg.map_radius)):
+        si = sample[i]
+        best, best_d = -1, np.inf
+        for k in neigh:
+            sk = sample[k]
+            if time[si] - time[sk] < cfg.map_min_lag_s or nrm[i] @ nrm[k] < 0.8:
+                continue
+            d = np.sum((pts[i] - pts[k]) ** 2)
+            if d < best_d:
+                best, best_d = k, d
+        if best < 0:
+            continue
+        sb = sample[best]
+        # local radius slope along the leader's axis, from the map so far around it
+        near = [k for k in ctree.query_ball_point(centre[sb], 0.04) if time[si] - time[k] >= cfg.map_min_lag_s]
+        g = 0.0
+        if len(near) >= 4:
+            sd = (centre[near] - centre[sb]) @ ax[sb]
+            if np.ptp(sd) > 0.02:
+                g = float(np.polyfit(sd, radius[near], 1)[0])
+        n = nrm[best] + g * ax[sb]  # inward normal of a wall whose radius grows by g per metre along the axis
+        n /= np.linalg.norm(n)
+        links.append((int(js[jj[si]]), int(uu[si]), int(js[jj[sb]]), int(uu[sb]), wall[jj[si], uu[si], node[i]],
+                      wall[jj[sb], uu[sb], node[best]], n))
+    return links
+
+
+def _map_error(p_a: np.ndarray, q_b: np.ndarray, n: np.ndarray):
+    """CustomFactor (1-D; keys: trailing pose a, leader pose b): ``n . (X_a p_a - X_b q_b) = 0``, n in the world."""
+
+    def error(this, values, H):
+        ka, kb = this.keys()
+        Pa, Pb = values.atPose3(ka), values.atPose3(kb)
+        Ra, ta = Pa.rotation().matrix(), np.asarray(Pa.translation())
+        Rb, tb = Pb.rotation().matrix(), np.asarray(Pb.translation())
+        d = Ra @ p_a + ta - Rb @ q_b - tb
+        if H is not None:
+            H[0] = np.r_[-(n @ Ra @ _skew(p_a)), n @ Ra][None, :]
+            H[1] = np.r_[n @ Rb @ _skew(q_b), -(n @ Rb)][None, :]
+        return np.array([n @ d])
+
+    return error
+
+
 def _expmap(xi: np.ndarray) -> np.ndarray:
     """GTSAM Pose3 exponential of tangents ``(..., 6)`` (rotation vector, translation) -> ``(..., 4, 4)``."""
     import gtsam
@@ -272,7 +387,7 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
            gyro: np.ndarray | None = None, accel: np.ndarray | None = None, imu_model=None,
            motion: tuple[np.ndarray, np.ndarray] | None = None,
            pads: tuple[np.ndarray, np.ndarray] | None = None, node_sigma: np.ndarray | None = None,
-           config: SmootherConfig | None = None, progress=None) -> OdometryResult:
+           config: SmootherConfig | None = None, progress=None, _map: list | None = None) -> OdometryResult:
     """Smoothed world poses of every unit from shapes, contact probabilities and (optionally) IMU and learned motion.
 
     Parameters
@@ -415,6 +530,10 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
             graph.add(gtsam.CustomFactor(yaw_model, [key(j - m_imu, u), key(j, u), bk, spin_key(u, j - m_imu),
                                                      spin_key(u, j)], _yaw_error(yaw, up_dt)))
 
+    map_links: dict = {}
+    for link in _map or ():
+        map_links.setdefault(link[0], []).append(link)
+    map_model = robust(gtsam.noiseModel.Isotropic.Sigma(1, cfg.map_sigma))
     params = gtsam.ISAM2Params()
     # relinearise whatever moved by more than ~0.06 deg / 1 mm, so the robust kernels re-weight
     params.setRelinearizeThreshold(cfg.relinearize_threshold)
@@ -462,6 +581,8 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
         for k in range(U - 1):
             graph.add(gtsam.BetweenFactorPose3(key(j, k), key(j, k + 1), gtsam.Pose3(Zj[j, k]),
                                                gtsam.noiseModel.Gaussian.Information(Ij[j, k])))
+        for (ja, ua, jb, ub, pa, qb, nb) in map_links.get(j, ()):
+            graph.add(gtsam.CustomFactor(map_model, [key(ja, ua), key(jb, ub)], _map_error(pa, qb, nb)))
         if j % every == 0 or j == K - 1:
             isam.update(graph, values)
             graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
@@ -479,6 +600,11 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
         for u in range(U):
             P = final.atPose3(key(j, u))
             Rk[j, u], tk[j, u] = P.rotation().matrix(), P.translation()
+    if cfg.map_factors and _map is None:
+        links = associate(S, contact[idx], Rk, tk, idx, rate, cfg)
+        logger.debug("smoother: %d map factors, second pass", len(links))
+        return smooth(shapes, contact, R0, t0, rate, gyro=gyro, accel=accel, imu_model=imu_model, motion=motion,
+                      pads=pads, node_sigma=node_sigma, config=cfg, progress=progress, _map=links)
     R, t = _interpolate(shapes, idx, Rk, tk, contact)
     logger.debug("smoother: %d keyframes, %d pad factors, imu %s, learned motion %s", K, n_pads, use_imu,
                  motion is not None)

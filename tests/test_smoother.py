@@ -212,3 +212,56 @@ def test_learned_models_load_safely(tmp_path):
         MO.load_motion(tmp_path / "m")
     with pytest.raises(FileNotFoundError, match="not a motion model folder"):
         MO.load_motion(tmp_path / "nothing")
+
+
+@pytest.mark.parametrize("slope", [0.0, 0.15])
+def test_map_factors_cut_along_track_error_in_a_tube_of_varying_radius(slope):
+    """A leader unit crawls through a cone-shaped tube; a trailing unit passes the same wall later,
+    its along-track position 5 mm off.  Its pads must lie on the leader's wall: where the radius
+    changes along the tube, that fixes the along-track position; in a straight tube it cannot."""
+    import gtsam
+
+    cfg = SM.SmootherConfig()
+    rate, K, U = 50.0, 200, 2
+    idx = np.arange(K) * 5
+    lay = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # unit axis (z) along world x
+    x = np.zeros((K, U))
+    x[:, 1] = np.clip(np.arange(K) * 0.003, 0, 0.3)  # the leader passes first ...
+    x[:, 0] = np.clip((np.arange(K) - 60) * 0.003, 0, 0.3)  # ... the trailing unit 6 s later
+    rest = frames.rest_shape()
+    S = np.broadcast_to(rest, (K, U, 12, 3)).copy()
+    ang = np.arange(6) * np.pi / 3
+    for j in range(K):
+        for u in range(U):
+            r = 0.08 + slope * x[j, u] - cfg.pad_reach  # pad node radius: its wall point is on the tube
+            S[j, u][SM.WAIST_NODES] = np.stack([r * np.cos(ang), r * np.sin(ang), np.zeros(6)], axis=1)
+    Rk = np.broadcast_to(lay, (K, U, 3, 3)).copy()
+    tk = np.zeros((K, U, 3))
+    tk[..., 0] = x
+    contact = np.ones((K, U))
+    est = tk.copy()
+    est[:, 0, 0] += 0.005  # the trailing unit's along-track error
+    links = [lk for lk in SM.associate(S, contact, Rk, est, idx, rate, cfg) if lk[1] == 0 and lk[3] == 1]
+    assert len(links) > 50
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    tight = gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)
+    keys = set()
+    for (ja, ua, jb, ub, p, q, n) in links:
+        for j, u in ((ja, ua), (jb, ub)):
+            k = j * U + u
+            if k in keys:
+                continue
+            keys.add(k)
+            pose = gtsam.Pose3(gtsam.Rot3(Rk[j, u]), est[j, u])
+            values.insert(k, pose)
+            # the leader is known; the trailing unit is free only along the tube (its unit z = world x)
+            noise = tight if u == 1 else gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, 1e-6), 1e-6, 1e-6, 0.02])
+            graph.add(gtsam.PriorFactorPose3(k, pose, noise))
+        graph.add(gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(1, cfg.map_sigma), [ja * U + ua, jb * U + ub],
+                                     SM._map_error(p, q, n)))
+    result = gtsam.LevenbergMarquardtOptimizer(graph, values).optimize()
+    err = [result.atPose3(j * U).translation()[0] - tk[j, 0, 0] for j in {lk[0] for lk in links}]
+    if slope:
+        assert np.abs(err).max() < 1e-3  # 5 mm -> under 1 mm
+    else:
+        assert np.abs(err).min() > 4e-3  # a straight tube says nothing along it
