@@ -1,66 +1,98 @@
-"""Mapping and scoring time per metre of cave (odometry, contact surface, Poisson + tube, scoring).
+"""Mapping and scoring time per metre, stage by stage, for the headline pipeline of ``mapping run``.
 
-Simulates one crawl (not timed), then times each mapping stage on true shapes (the recogniser's
-cost is measured by bench/recog_speed.py) and prints seconds per metre travelled.
+Times, on one recorded episode (``--data DIR``, a dataset such as ``OUT/episode`` of ``mapping
+explore``; without it a cave crawl is recorded first, not timed): the streaming recogniser, the
+contact detector, the learned pad model, the smoother (learned grip, IMU tilt: the headline's
+odometry), the contact surface, Poisson and tube reconstruction and scoring, and prints seconds
+per metre of progress along the centre-line.  The ablation rows of ``metrics.json`` are not
+included (each is one more smoother run and one more score).
 
-    .venv/bin/python bench/mapping_speed.py [--travel 1.0] [--seed 0]
+    .venv/bin/python bench/mapping_speed.py [--data DIR] [--travel 1.0] [--seed 0]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
-from mapping import contacts as C
-from mapping import evaluate as E
-from mapping import odometry as O
-from mapping import reconstruct as RC
-from mapping.explore import ExploreConfig, _world, simulate
-
 
 def main(argv=None) -> dict:
+    from mapping import contacts as C
+    from mapping import evaluate as E
+    from mapping import explore as X
+    from mapping import reconstruct as RC
+    from mapping import smoother as SM
+    from mapping.contact_detect import load_default_detector
+    from mapping.motion import load_motion
+    from simdata.sensors import ImuModel
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--travel", type=float, default=1.0)
+    ap.add_argument("--data", type=Path, help="a recorded episode dataset (default: record a cave crawl)")
+    ap.add_argument("--travel", type=float, default=1.0, help="travel of the recorded crawl, m")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-    config = ExploreConfig(world="cave", seed=args.seed, length=args.travel + 1.2, travel=args.travel,
-                           mode="oracle", video=False)
-    world = _world(config)
-    rec = simulate(config, world)
-    T = len(rec["time"])
-    traj_true = rec["nodes"].reshape(T, -1, 3).mean(axis=1)
-    metres = float(world.nearest_centerline(traj_true[-1:]).s[0] - world.nearest_centerline(traj_true[:1]).s[0])
-    grip = O.grip_from_valves(rec["valves"])
-    t = {}
-    t0 = time.perf_counter()
-    odo = O.run_odometry(rec["shapes_true"], grip, rec["R"][0], rec["t"][0], anchor="lsq")
-    t["odometry"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    cloud = C.contacts_from_nodes(odo.nodes, grip, reach=C.node_reach(rec["bumper_config"]))
-    t["contact_surface"] = time.perf_counter() - t0
-    traj = odo.nodes.reshape(T, -1, 3).mean(axis=1)
-    t0 = time.perf_counter()
-    mesh = RC.poisson_surface(cloud.points, cloud.normals, depth=8, trim_quantile=0.1, max_distance=0.03)
-    t["poisson"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    centre, _ = RC.smooth_centerline(traj)
-    tube = RC.fit_tube(cloud.points, centre, cross_section="bins")
-    t["tube"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    run = E.evaluate_run("bench", world, mesh, points=cloud.points, traj_est=traj, traj_true=traj_true)
-    t["scoring"] = time.perf_counter() - t0
-    total = sum(t.values())
-    out = {"metres": round(metres, 3), "frames": T, "contact_points": len(cloud),
-           "seconds": {k: round(v, 3) for k, v in t.items()}, "total_s": round(total, 3),
-           "s_per_metre": round(total / max(metres, 1e-6), 3),
-           "fscore_10mm": round(run["metrics"]["fscore_10mm"], 3)}
-    for k, v in out.items():
-        print(f"{k}: {v}")
-    print(json.dumps(out))
-    return out
+    data = args.data
+    if data is None:
+        config = X.ExploreConfig(world="cave", seed=args.seed, length=args.travel + 1.2, travel=args.travel,
+                                 video=False, max_time=600.0)
+        arrays, attrs = X.record_crawl(config, X._world(config))
+        data = Path(tempfile.mkdtemp()) / "episode"
+        X.save_episode(data, arrays, attrs, config.rate, config.sensor)
+    rec = X.load_episode(data, 0)
+    T, rate = len(rec["time"]), rec["rate"]
+    cycle = max(1, int(round(5 * rec["period"] * rate)))
+    traj_true = X._cycle_mean(rec["nodes"].reshape(T, -1, 3).mean(axis=1), cycle)
+    metres = max(X.metrics_progress(rec["world"], traj_true), 1e-6)
+    t: dict = {}
+
+    def timed(name, fn):
+        t0 = time.perf_counter()
+        out = fn()
+        t[name] = time.perf_counter() - t0
+        return out
+
+    recognizer, _ = X.load_recognizer(None)
+
+    def recognise():
+        recognizer.reset()
+        return np.stack([recognizer.step(rec["readings"][k], rec["valves"][k]) for k in range(T)])
+
+    shapes = timed("recognise", recognise)
+    p = timed("contact_detector", lambda: load_default_detector()(rec["readings"], rec["valves"], rate))
+    idx = SM.keyframes(T, rate)
+    imu = (rec["imu_gyro"], rec["imu_accel"])
+    pads = timed("pad_model", lambda: load_motion(sensors="all", target="pad").predict(rec["readings"], rec["valves"],
+                                                                                       idx, *imu))
+    imu_model = ImuModel(**rec["imu_model"]) if rec["imu_model"] else None
+    cfg = SM.SmootherConfig(pad_reach=X.EFFECTIVE_PAD_REACH)
+    odo = timed("smoother", lambda: SM.smooth(shapes, p, rec["R"][0], rec["t"][0], rate, gyro=imu[0], accel=imu[1],
+                                              imu_model=imu_model, pads=pads, config=cfg))
+    reach = np.minimum(C.node_reach(rec["bumper_config"]), X.EFFECTIVE_PAD_REACH)
+    cloud = timed("surface", lambda: C.contacts_from_nodes(odo.nodes, p > 0.5, reach=reach, per_episode=False))
+    cloud = cloud.subset(np.arange(0, len(cloud), 5))
+    traj_est = X._cycle_mean(odo.nodes.reshape(T, -1, 3).mean(axis=1), cycle)
+    centre, _ = RC.smooth_centerline(traj_est, spacing=0.02, sigma=0.04)
+    mesh = timed("poisson", lambda: RC.poisson_surface(cloud.points, cloud.normals, depth=8, trim_quantile=0.1,
+                                                       max_distance=0.03))
+    timed("tube", lambda: RC.fit_tube(cloud.points, centre, cross_section="bins"))
+    timed("score", lambda: E.evaluate_run("estimated", rec["world"], mesh, points=cloud.points, traj_est=traj_est,
+                                          traj_true=traj_true, s_range=E.passed_range(rec["world"], rec["contact_points"],
+                                                                                      traj_true)))
+    mapping = sum(v for k, v in t.items() if k != "recognise")
+    doc = {"episode": str(data), "simulated_s": float(rec["time"][-1]), "progress_m": metres,
+           "seconds": {k: round(v, 3) for k, v in t.items()},
+           "mapping_s_per_m": mapping / metres, "recognise_s_per_m": t["recognise"] / metres}
+    for k, v in t.items():
+        print(f"{k:18s} {v:7.2f} s  {v / metres:7.2f} s/m")
+    print(f"mapping and scoring (all but recognition): {mapping / metres:.2f} s per metre "
+          f"({metres:.2f} m in {rec['time'][-1]:.0f} s simulated)")
+    print(json.dumps(doc))
+    return doc
 
 
 if __name__ == "__main__":

@@ -387,8 +387,8 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
                                          *((rec["imu_gyro"], rec["imu_accel"]) if imu else (None, None)))
         return learned[key]
 
-    def smoother_of(shapes, grip_name, imu, gyro=False, motion=False):
-        cfg = SM.SmootherConfig(use_gyro=gyro)
+    def smoother_of(shapes, grip_name, imu, gyro=False, motion=False, map_factors=False):
+        cfg = SM.SmootherConfig(use_gyro=gyro, map_factors=map_factors, pad_reach=EFFECTIVE_PAD_REACH)
         return SM.smooth(shapes, contact[grip_name], rec["R"][0], rec["t"][0], rate,
                          gyro=rec["imu_gyro"] if imu else None, accel=rec["imu_accel"] if imu else None,
                          imu_model=imu_model, pads=predicted("pad", imu), motion=predicted("motion", imu) if motion else None,
@@ -450,17 +450,20 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     results["true_nodes"] = tn_run["metrics"]
     # today's chaining (valve grip, no IMU), then contact-gated, then + IMU tilt; true contact as oracle
     # the ablation: today's chaining (valve grip, no IMU), contact-gated chaining (+ accelerometer tilt),
-    # then the smoother with the learned pad model (+ tilt, + gyro yaw with bias states, + learned motion)
+    # then the smoother with the learned pad model (+ tilt, + gyro yaw with bias states, + learned motion,
+    # + follow-the-leader map factors)
     variants = {"": ("chain", "valves", False), "_settle": ("chain", "settle", False),
                 "_settle_imu": ("chain", "settle", True), "_learned": ("chain", "learned", False),
                 "_learned_imu": ("chain", "learned", True), "_smoother": ("smoother", "learned", False),
                 "_smoother_imu": ("smoother", "learned", True), "_smoother_imu_gyro": ("smoother_gyro", "learned", True),
-                "_smoother_imu_motion": ("smoother_motion", "learned", True)}
+                "_smoother_imu_motion": ("smoother_motion", "learned", True),
+                "_smoother_imu_map": ("smoother_map", "learned", True)}
 
     def odometry_variant(which, shapes, kind, g, imu):
         if kind == "chain":
             return odometry_of(which, shapes, g, imu)
-        return smoother_of(shapes, g, imu, gyro=kind == "smoother_gyro", motion=kind == "smoother_motion")
+        return smoother_of(shapes, g, imu, gyro=kind == "smoother_gyro", motion=kind == "smoother_motion",
+                           map_factors=kind == "smoother_map")
 
     if progress:
         progress("odometry variants", 0.0)

@@ -116,8 +116,11 @@ class SmootherConfig:
     """Robust kernel of the pad, learned-motion and IMU factors: ``huber`` (convex) or ``cauchy``."""
     huber_k: float = 1.345
     """Kernel threshold in whitened units (Huber 1.345: 95 % efficiency for Gaussian noise; Cauchy: its scale)."""
-    relinearize_threshold: float = 1e-3
-    """iSAM2 relinearises a variable whose update exceeds this (rad or m)."""
+    relinearize_threshold: float = 0.1
+    """iSAM2 relinearises a variable whose update exceeds this (rad or m; GTSAM's default).  The robust
+    kernels re-weight a factor only when it is relinearised: 1e-3 lets them act fully (the slipping-pad
+    test) but costs 15x the time (60 s of pipe: 2.8 s at 0.1, 11 s at 0.01, 43 s at 0.001) for
+    6.9-7.4 % drift either way."""
     update_every_s: float = 1.0
     """iSAM2 update period (streaming), s of data."""
 
@@ -535,7 +538,6 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
         map_links.setdefault(link[0], []).append(link)
     map_model = robust(gtsam.noiseModel.Isotropic.Sigma(1, cfg.map_sigma))
     params = gtsam.ISAM2Params()
-    # relinearise whatever moved by more than ~0.06 deg / 1 mm, so the robust kernels re-weight
     params.setRelinearizeThreshold(cfg.relinearize_threshold)
     params.relinearizeSkip = 1
     isam = gtsam.ISAM2(params)

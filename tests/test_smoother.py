@@ -69,8 +69,9 @@ def synthetic_crawl(T: int = 400, U: int = 5, seed: int = 0, n_still: int = 1):
 
 
 def _exact_config(**kw):
-    # the constant-pose prior is a weak guess; make it negligible so the synthetic truth is exact
-    return SM.SmootherConfig(free_sigma=10.0, free_rot_sigma=10.0, **kw)
+    # the constant-pose prior is a weak guess; make it negligible so the synthetic truth is exact;
+    # relinearise everything that moves, so the robust kernels re-weight fully
+    return SM.SmootherConfig(free_sigma=10.0, free_rot_sigma=10.0, relinearize_threshold=1e-3, **kw)
 
 
 def test_smoother_is_exact_on_a_synthetic_kinematic_crawl():
