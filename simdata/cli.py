@@ -73,7 +73,7 @@ def _generate(args) -> int:
     from .generate import ConfigError, GenerateConfig, generate_dataset
 
     cli = {"episodes": args.episodes, "worlds": args.worlds, "seed": args.seed, "duration": args.duration,
-           "rate": args.rate, "sensor": args.sensor}
+           "eval_duration": args.eval_duration, "rate": args.rate, "sensor": args.sensor}
     try:
         if args.config:
             config = GenerateConfig.from_file(args.config, **cli)
@@ -166,9 +166,12 @@ def build_parser() -> argparse.ArgumentParser:
     from .generate import GenerateConfig
     from .sensors import SENSOR_LEVELS
 
-    add_arguments(p, GenerateConfig, include=("episodes", "worlds", "seed", "duration", "rate", "sensor"), unset=True,
+    add_arguments(p, GenerateConfig, include=("episodes", "worlds", "seed", "duration", "eval_duration", "rate", "sensor"),
+                  unset=True,
                   help={"episodes": "number of episodes", "worlds": "comma-separated world types", "seed": "master seed",
-                        "duration": "recorded seconds per episode", "rate": "sensor rate, Hz",
+                        "duration": "recorded seconds per training episode",
+                        "eval_duration": "recorded seconds per val/test episode (at least --duration; 0: --duration)",
+                        "rate": "sensor rate, Hz",
                         "sensor": f"sensor model level: {', '.join(SENSOR_LEVELS)}"})
     p.add_argument("--workers", type=int, default=1, help="parallel workers")
     p.add_argument("--backend", choices=["local", "ray"], default="local")

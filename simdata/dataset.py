@@ -685,11 +685,12 @@ def _stats_update(acc: dict, name: str, a: np.ndarray) -> None:
 
 def _geometry_key(world: dict) -> str:
     """What fixes a world's geometry: its name and parameters (start excluded), plus the seed for
-    the worlds whose shape depends on it (``simdata.worlds.RANDOM_WORLDS``)."""
-    from .worlds import RANDOM_WORLDS
+    the worlds whose shape depends on it (``simdata.worlds.seed_matters``: pipes, caves, and walls
+    and channels with a seeded spacing profile)."""
+    from .worlds import seed_matters
 
     params = {k: v for k, v in (world.get("params") or {}).items() if k != "start_s"}
-    seed = world.get("seed") if world.get("name") in RANDOM_WORLDS else None
+    seed = world.get("seed") if seed_matters(world.get("name"), params) else None
     return json.dumps([world.get("name"), params, seed], sort_keys=True, default=str)
 
 

@@ -70,7 +70,11 @@ class GenerateConfig:
         World types to draw from (``cave``, ``pipe``, ``channel``, ``walls``, ``vertical``).
     seed : int
     duration : float
-        Recorded seconds per episode (after the settling phase).
+        Recorded seconds per training episode (after the settling phase).
+    eval_duration : float
+        Recorded seconds per val and test episode (at least ``duration``; 0: ``duration``): long
+        enough for sensor drift and hysteresis to build up as on a real exploration (default 60 s).
+        The split is known before the episode runs (it is a function of the world seed).
     rate : float
         Sensor rate, Hz.
     sensor : str
@@ -102,6 +106,7 @@ class GenerateConfig:
     worlds: tuple = ("cave", "pipe", "channel")
     seed: int = 0
     duration: float = 20.0
+    eval_duration: float = 60.0
     rate: float = 50.0
     sensor: str = "default"
     world_length: float = 2.5
@@ -132,6 +137,8 @@ class GenerateConfig:
             raise ConfigError(f"seed must be a non-negative integer, got {self.seed!r}")
         if not (0.5 <= float(self.duration) <= 3600):
             raise ConfigError(f"duration must be 0.5-3600 s, got {self.duration!r}")
+        if not (float(self.eval_duration) == 0.0 or 0.5 <= float(self.eval_duration) <= 3600):
+            raise ConfigError(f"eval_duration must be 0 or 0.5-3600 s, got {self.eval_duration!r}")
         if not (1 <= float(self.rate) <= 500):
             raise ConfigError(f"rate must be 1-500 Hz, got {self.rate!r}")
         try:
@@ -153,6 +160,12 @@ class GenerateConfig:
         if abs(periods - round(periods)) > 1e-6 or round(periods) < 1:
             raise ConfigError(f"rate {self.rate} Hz must be a whole number of {1000 * RobotConfig().control_dt:.3g} ms "
                               f"control periods per frame (e.g. 50 or 10 Hz)")
+
+    def duration_of(self, split: str) -> float:
+        """Recorded seconds of an episode of ``split`` (``train``, ``val`` or ``test``)."""
+        if split == "train":
+            return float(self.duration)
+        return max(float(self.duration), float(self.eval_duration))
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -193,7 +206,8 @@ def draw_episode(config: GenerateConfig, index: int, attempt: int = 0) -> Episod
     u = lambda r: float(rng.uniform(*r))  # noqa: E731
     world = str(config.worlds[int(rng.integers(len(config.worlds)))])
     world_seed = int(rng.integers(2**31 - 1))
-    params = worlds.sample_params(world, rng, length=config.world_length)
+    # the geometry is a function of (world, seed): the seed that decides the split decides the shape
+    params = worlds.sample_params(world, worlds.world_rng(world_seed), length=config.world_length)
     period = u(config.period)
     delay = min(u(config.delay), 0.8 * period)
     six = bool(rng.random() < config.six_bumpers) or world == "vertical"
@@ -237,7 +251,7 @@ def simulate_episode(config: GenerateConfig, spec: EpisodeSpec) -> tuple[dict, d
         robot_kw["bumper_nodes"] = tuple(robot_kw["bumper_nodes"])
     rconf = RobotConfig(**robot_kw)
     gait = TravellingWave(rconf.n_units, spec.period, spec.delay, reverse=True)
-    ep = record(world, gait, rconf, duration=config.duration, rate=config.rate, sensor=config.sensor,
+    ep = record(world, gait, rconf, duration=config.duration_of(spec.split), rate=config.rate, sensor=config.sensor,
                 rng=np.random.default_rng(spec.sensor_seed), materials=_materials(spec),
                 start_s=start_candidates(world, spec),
                 label=f"world {world.name!r} seed {world.seed} (episode {spec.index}, attempt {spec.attempt})")

@@ -34,7 +34,8 @@ WORLDS
     ``dict`` name -> factory ``factory(seed=0, **params) -> World`` for ``walls``, ``channel``,
     ``bend`` (alias of ``channel``), ``vertical``, ``pipe``, ``cave``.
 RANDOM_WORLDS
-    ``("pipe", "cave")``: the worlds whose geometry depends on the seed.
+    ``("pipe", "cave")``: the worlds whose geometry always depends on the seed (walls and channels
+    do with ``variation > 0``: :func:`seed_matters`).
 make_world(name, seed=0, **params) -> World
     Build a registered world; ``ValueError`` on unknown names, unknown or out-of-range params.
 world_from_dict(d) -> World
@@ -42,6 +43,7 @@ world_from_dict(d) -> World
 default_params(name) -> dict
     The default parameters of a registered world.
 sample_params(name, rng, length) -> dict; preset(name, length) -> (factory name, params)
+world_rng(seed) -> Generator; seed_matters(name, params) -> bool
     Randomised dataset parameters and exploration presets of each world (``DATA_WORLDS``,
     ``EXPLORE_WORLDS``): a new world type is added here, in one module.
 wall_geom_ids(model, prefix=WALL_PREFIX) -> (k,) int
@@ -968,20 +970,51 @@ def _chain_append(segs: list[_Seg], length: float, axis: np.ndarray | None = Non
                      radius=float(radius)))
 
 
+
+def _spacing_profile(seed: int, s: np.ndarray, variation: float) -> np.ndarray:
+    """Seeded smooth relative spacing profile of the open worlds: ``1 + variation * f(s)``.
+
+    ``f`` is a sum of three cosines with wavelengths drawn in 0.4-1.5 m and random phases from
+    ``numpy.random.default_rng([seed, 11])``, scaled so that ``max |f| = 1``: the passage narrows
+    and widens by up to ``variation`` of its spacing, differently for every seed.
+
+    Parameters
+    ----------
+    seed : int
+    s : (n,) float
+        Arc lengths, m.
+    variation : float
+        Relative amplitude (0: constant spacing, no draw).
+
+    Returns
+    -------
+    (n,) float
+        Multiplier on the nominal spacing.
+    """
+    if variation <= 0.0:
+        return np.ones_like(s, dtype=float)
+    rng = np.random.default_rng([seed, 11])
+    wavelength = rng.uniform(0.4, 1.5, size=3)
+    phase = rng.uniform(0.0, 2.0 * math.pi, size=3)
+    weight = rng.uniform(0.5, 1.0, size=3)
+    f = np.sum(weight[:, None] * np.cos(2.0 * math.pi * s[None, :] / wavelength[:, None] + phase[:, None]), axis=0)
+    return 1.0 + variation * f / max(float(np.max(np.abs(f))), 1e-12)
+
+
 # ----------------------------------------------------------------------------- factories
 
 
 def make_walls(seed: int = 0, *, spacing: float = 0.21, length: float = 1.5, wall_height: float = 0.25,
                axis_height: float | None = None, start_s: float = DEFAULT_START_S,
-               segment_length: float = 0.03) -> World:
+               segment_length: float = 0.03, variation: float = 0.0) -> World:
     """Two parallel vertical walls on a floor, along +x from x = 0.
 
     Parameters
     ----------
     seed : int
-        Recorded only (the world is deterministic).
+        Recorded; with ``variation > 0`` it also draws the spacing profile.
     spacing : float
-        Distance between the inner wall faces, m, in [0.10, 0.30].
+        Nominal distance between the inner wall faces, m, in [0.10, 0.30].
     length : float
         Wall length along +x, m, in [0.3, 10].
     wall_height : float
@@ -992,11 +1025,15 @@ def make_walls(seed: int = 0, *, spacing: float = 0.21, length: float = 1.5, wal
         Default arc length of :meth:`World.start_pose`, m.
     segment_length : float
         Centre-line sample spacing, m, in [0.01, 0.1].
+    variation : float
+        Relative amplitude of the seeded smooth spacing profile (:func:`_spacing_profile`), in
+        [0, 0.3]; 0 (default) gives flat parallel walls that do not depend on the seed.  The local
+        spacing stays within [0.10, 0.30] m.
 
     Returns
     -------
     World
-        ``kind == "open"``; walls at y = +-spacing/2, floor at z = 0.
+        ``kind == "open"``; walls at y = +-spacing/2 (times the profile), floor at z = 0.
     """
     seed = _check_seed(seed)
     spacing = _check_range("spacing", spacing, 0.10, 0.30)
@@ -1005,26 +1042,30 @@ def make_walls(seed: int = 0, *, spacing: float = 0.21, length: float = 1.5, wal
     axis_height = spacing / 2 if axis_height is None else _check_range("axis_height", axis_height, 0.0, wall_height)
     start_s = _check_range("start_s", start_s, 0.0, length)
     segment_length = _check_range("segment_length", segment_length, 0.01, 0.1)
+    variation = _check_range("variation", variation, 0.0, 0.3)
     params = dict(spacing=spacing, length=length, wall_height=wall_height, axis_height=axis_height,
                   start_s=start_s, segment_length=segment_length)
+    if variation > 0.0:
+        params["variation"] = variation
     s = np.linspace(0.0, length, _n_segments(length, segment_length) + 1)
     pts = np.stack([s, np.zeros_like(s), np.full_like(s, axis_height)], axis=1)
     tangents = np.tile([1.0, 0.0, 0.0], (len(s), 1))
-    return _assemble_open("walls", params, seed, s, pts, tangents, np.full(len(s), spacing / 2), wall_height)
+    half = np.clip(spacing * _spacing_profile(seed, s, variation), 0.10, 0.30) / 2
+    return _assemble_open("walls", params, seed, s, pts, tangents, half, wall_height)
 
 
 def make_channel(seed: int = 0, *, spacing: float = 0.21, bend_radius: float = 0.55, angle_deg: float = 90.0,
                  lead_in: float = 0.75, lead_out: float = 0.3, turn: str = "left", wall_height: float = 0.25,
                  axis_height: float | None = None, start_s: float = DEFAULT_START_S,
-                 segment_length: float = 0.03) -> World:
+                 segment_length: float = 0.03, variation: float = 0.0) -> World:
     """Curved channel on a floor: straight lead-in along +x, a circular bend, a straight lead-out.
 
     Parameters
     ----------
     seed : int
-        Recorded only (the world is deterministic).
+        Recorded; with ``variation > 0`` it also draws the spacing profile.
     spacing : float
-        Distance between the inner wall faces, m, in [0.10, 0.30].
+        Nominal distance between the inner wall faces, m, in [0.10, 0.30].
     bend_radius : float
         Centre-line radius of the bend, m, in [0.3, 5].
     angle_deg : float
@@ -1033,7 +1074,7 @@ def make_channel(seed: int = 0, *, spacing: float = 0.21, bend_radius: float = 0
         Straight lengths before and after the bend, m, in [0, 3].
     turn : {"left", "right"}
         Bend direction seen from the robot (left = towards +y).
-    wall_height, axis_height, start_s, segment_length
+    wall_height, axis_height, start_s, segment_length, variation
         As in :func:`make_walls`.
 
     Returns
@@ -1052,12 +1093,15 @@ def make_channel(seed: int = 0, *, spacing: float = 0.21, bend_radius: float = 0
     wall_height = _check_range("wall_height", wall_height, 0.05, 1.0)
     axis_height = spacing / 2 if axis_height is None else _check_range("axis_height", axis_height, 0.0, wall_height)
     segment_length = _check_range("segment_length", segment_length, 0.01, 0.1)
+    variation = _check_range("variation", variation, 0.0, 0.3)
     arc = bend_radius * math.radians(angle_deg)
     length = lead_in + arc + lead_out
     start_s = _check_range("start_s", start_s, 0.0, length)
     params = dict(spacing=spacing, bend_radius=bend_radius, angle_deg=angle_deg, lead_in=lead_in,
                   lead_out=lead_out, turn=turn, wall_height=wall_height, axis_height=axis_height,
                   start_s=start_s, segment_length=segment_length)
+    if variation > 0.0:
+        params["variation"] = variation
     segs: list[_Seg] = []
     if lead_in > 0:
         _chain_append(segs, lead_in)
@@ -1073,7 +1117,8 @@ def make_channel(seed: int = 0, *, spacing: float = 0.21, bend_radius: float = 0
     s = np.concatenate(s_parts + [[length]])
     pts, tangents = _eval_chain(segs, s)
     pts[:, 2] = axis_height
-    return _assemble_open("channel", params, seed, s, pts, tangents, np.full(len(s), spacing / 2), wall_height)
+    half = np.clip(spacing * _spacing_profile(seed, s, variation), 0.10, 0.30) / 2
+    return _assemble_open("channel", params, seed, s, pts, tangents, half, wall_height)
 
 
 @functools.wraps(make_channel)
@@ -1369,7 +1414,7 @@ WORLDS: dict[str, Callable[..., World]] = {
 """Registered worlds: name -> ``factory(seed=0, **params) -> World``."""
 
 RANDOM_WORLDS: tuple[str, ...] = ("pipe", "cave")
-"""Worlds whose geometry depends on the seed."""
+"""Worlds whose geometry always depends on the seed (open worlds: :func:`seed_matters`)."""
 DATA_WORLDS: tuple[str, ...] = ("cave", "pipe", "channel", "walls", "vertical")
 """World types a dataset episode can draw (:func:`sample_params`)."""
 EXPLORE_WORLDS: tuple[str, ...] = ("cave", "pipe", "channel", "bend", "vertical")
@@ -1396,25 +1441,51 @@ def _uniform(rng: np.random.Generator, lo: float, hi: float, digits: int) -> flo
 def sample_params(name: str, rng: np.random.Generator, length: float = 2.5) -> dict:
     """Randomised parameters of a world for a dataset episode (the ranges of ``docs/dataset.md``).
 
+    ``simdata.generate`` passes the generator of the world seed (:func:`world_rng`), so the
+    parameters, and with them the whole geometry, are a function of ``(name, seed)``: a world
+    seed that decides the split also decides the spacing, profile, bend radius and angle.
+
     Parameters
     ----------
     name : str
         Key of :data:`WORLDS`.
     rng : numpy.random.Generator
-        The episode's generator (draws happen in a fixed order per world).
+        The generator to draw from (draws happen in a fixed order per world).
     length : float
         Centre-line length of the worlds that take one, m.
+
+    Returns
+    -------
+    dict
+        Keyword parameters of the factory (``make_world(name, seed, **params)``).
     """
     if name in ("cave", "pipe"):
         return {"length": length}
     if name == "walls":
-        return {"spacing": _uniform(rng, 0.15, 0.21, 4), "length": length}
+        return {"spacing": _uniform(rng, 0.165, 0.195, 4), "variation": _uniform(rng, 0.03, 0.08, 3),
+                "length": length}
     if name in ("channel", "bend"):
-        return {"spacing": _uniform(rng, 0.17, 0.21, 4), "bend_radius": _uniform(rng, 0.45, 0.9, 3),
-                "angle_deg": _uniform(rng, 30.0, 120.0, 1), "turn": str(rng.choice(["left", "right"]))}
+        # lead-out >= 0.6 m: a random start (up to length - 0.9 m) can fall inside the bend
+        return {"spacing": _uniform(rng, 0.175, 0.2, 4), "bend_radius": _uniform(rng, 0.45, 0.9, 3),
+                "angle_deg": _uniform(rng, 30.0, 120.0, 1), "turn": str(rng.choice(["left", "right"])),
+                "lead_in": _uniform(rng, 0.3, 0.75, 3), "lead_out": _uniform(rng, 0.6, 0.9, 3),
+                "variation": _uniform(rng, 0.02, 0.06, 3)}
     if name == "vertical":
         return {"diameter": _uniform(rng, 0.18, 0.21, 4), "length": min(length, 1.5)}
     raise ValueError(f"unknown world {name!r}; known worlds: {sorted(WORLDS)}")
+
+
+def world_rng(seed: int) -> np.random.Generator:
+    """The generator :func:`sample_params` draws a dataset world's parameters from: a function of
+    the world seed only (``default_rng([seed, 3])``, independent of the factories' own streams)."""
+    return np.random.default_rng([_check_seed(seed), 3])
+
+
+def seed_matters(name: str, params: dict) -> bool:
+    """Whether a world's geometry depends on its seed: the random tubes (:data:`RANDOM_WORLDS`)
+    always, open worlds with a spacing profile (``variation > 0``) too; flat walls and channels
+    are fixed by their parameters alone."""
+    return name in RANDOM_WORLDS or float((params or {}).get("variation", 0.0) or 0.0) > 0.0
 
 
 def preset(name: str, length: float = 3.0) -> tuple[str, dict]:

@@ -12,9 +12,10 @@ import pytest
 
 from simdata import dataset, generate
 from simdata.cli import main as cli_main
-from simdata.generate import ConfigError, GenerateConfig, generate_dataset
+from simdata.dataset import inspect_dataset
+from simdata.generate import ConfigError, GenerateConfig, draw_episode, generate_dataset
 
-TINY = dict(episodes=3, worlds=("cave", "pipe", "channel"), seed=5, duration=1.0, rate=25.0)
+TINY = dict(episodes=3, worlds=("cave", "pipe", "channel"), seed=5, duration=1.0, eval_duration=0.0, rate=25.0)
 
 
 def _arrays(root):
@@ -74,7 +75,8 @@ def test_same_seed_same_arrays_whatever_the_worker_count(tiny, tmp_path):
 
 def test_kill_and_resume_gives_the_same_dataset(tiny, tmp_path):
     cmd = [sys.executable, "-m", "simdata", "generate", "--out", str(tmp_path), "--episodes", "3",
-           "--worlds", "cave,pipe,channel", "--seed", "5", "--duration", "1", "--rate", "25", "--no-progress"]
+           "--worlds", "cave,pipe,channel", "--seed", "5", "--duration", "1", "--eval-duration", "0", "--rate", "25",
+           "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.time() + 120
     while time.time() < deadline:
@@ -163,3 +165,29 @@ def test_ray_backend_equals_local(tiny, tmp_path):
     pytest.importorskip("ray")
     generate_dataset(tmp_path, GenerateConfig(**TINY), workers=2, backend="ray")
     _assert_same(_arrays(tiny), _arrays(tmp_path))
+
+
+def test_splits_share_no_geometry_and_eval_episodes_are_long(tmp_path):
+    """Every family's geometry follows its world seed, so no test or val world occurs in training
+    (checked on 400 drawn episodes, and by ``inspect`` on a generated one); val and test episodes
+    run ``eval_duration``."""
+    from simdata.dataset import _geometry_key
+
+    config = GenerateConfig(episodes=400, worlds=("cave", "pipe", "channel", "walls"), seed=1)
+    keys: dict[str, set] = {}
+    for i in range(400):
+        spec = draw_episode(config, i)
+        world = {"name": spec.world, "params": spec.world_params, "seed": spec.world_seed}
+        keys.setdefault(spec.split, set()).add(_geometry_key(world))
+        assert spec.start_u, "every family but the vertical pipe gets random starts"
+    assert set(keys) == {"train", "val", "test"}
+    assert not keys["train"] & keys["test"] and not keys["train"] & keys["val"] and not keys["val"] & keys["test"]
+    assert config.duration_of("test") == 60.0 and config.duration_of("train") == 20.0
+    tiny = GenerateConfig(episodes=4, worlds=("walls", "channel"), seed=28, duration=0.5, eval_duration=1.0, rate=25.0,
+                          random_start=False)
+    info = generate_dataset(tmp_path, tiny, workers=1)
+    for e in info["episodes"]:
+        assert e["n_frames"] == (12 if e["split"] == "train" else 25), e
+    summary = inspect_dataset(tmp_path)
+    assert summary["shared_geometry"] == {"train&val": 0, "train&test": 0, "val&test": 0}
+    assert len({e["split"] for e in info["episodes"]}) >= 2

@@ -29,9 +29,10 @@ from training.cli import train_main
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # seed 28: episodes land in train (pipe, channel), val (cave) and test (pipe); from the entrance
 # (random_start off) so that 30 steps on 1 s episodes can show learning
-TINY = dict(episodes=4, worlds=("cave", "pipe", "channel"), seed=28, duration=1.0, rate=25.0, random_start=False)
+TINY = dict(episodes=4, worlds=("cave", "pipe", "channel"), seed=28, duration=1.0, eval_duration=0.0, rate=25.0,
+            random_start=False)
 # seed 5: all three episodes in train (exercises the validation fallback)
-TINY_NOVAL = dict(episodes=3, worlds=("cave", "pipe", "channel"), seed=5, duration=1.0, rate=25.0,
+TINY_NOVAL = dict(episodes=3, worlds=("cave", "pipe", "channel"), seed=5, duration=1.0, eval_duration=0.0, rate=25.0,
                   random_start=False)
 SMALL = dict(window=10, stride=5, burn_in=2, batch_size=4, lr=1e-2, min_lr=1e-3, warmup_steps=3, eval_interval=5,
              patience=0, threads=1, model={"hidden_size": 16})

@@ -366,3 +366,23 @@ def test_spec_options_and_queries():
     np.testing.assert_allclose(v.wall_distance(pts[:2]), 0.105 * math.cos(math.pi / 28) - q.distance[:2],
                                atol=7e-4)
     assert list(v.contains(pts)) == [True, True, False]
+
+
+# ----------------------------------------------------------------------------- seed variation (honest splits)
+
+
+@pytest.mark.parametrize("name", ["walls", "channel"])
+def test_open_worlds_vary_with_their_seed(name):
+    """With a spacing profile (``variation > 0``) an open world is a function of its seed; the
+    dataset parameters are drawn from the world seed, so two seeds never share a geometry."""
+    a = W.make_world(name, seed=3, variation=0.05)
+    b = W.make_world(name, seed=4, variation=0.05)
+    assert not np.allclose(a.radius, b.radius)
+    np.testing.assert_array_equal(W.make_world(name, seed=3, variation=0.05).mesh.vertices, a.mesh.vertices)
+    assert np.ptp(a.radius) > 0.003
+    assert W.seed_matters(name, a.params) and not W.seed_matters(name, W.make_world(name).params)
+    p1, p2 = W.sample_params(name, W.world_rng(7)), W.sample_params(name, W.world_rng(7))
+    assert p1 == p2 and p1 != W.sample_params(name, W.world_rng(8))
+    w = W.make_world(name, seed=7, **p1)
+    assert 0.15 - 1e-9 <= 2 * w.radius.min() and 2 * w.radius.max() <= 0.215
+    assert W.world_from_dict(w.to_dict()).params == w.params
