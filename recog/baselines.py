@@ -18,6 +18,7 @@ import numbers
 
 import numpy as np
 import scipy.optimize
+import torch
 from torch import nn
 
 from simdata import frames, t6
@@ -264,7 +265,11 @@ class MLPBaseline(ShapeModel):
     :class:`recog.model.ShapeLSTM` (weights shared by all units).
 
     ``config.hidden_size`` is the width and ``config.num_layers`` the number of hidden layers
-    (GELU, dropout after each).  ``seed`` as for :class:`recog.model.ShapeLSTM`.
+    (GELU, dropout after each).  ``seed`` as for :class:`recog.model.ShapeLSTM`.  With
+    ``config.history = k > 1`` the input is the stack of the last k frames' features (a
+    window-MLP: the first layer is a temporal convolution of kernel k); a fresh sequence repeats
+    its first frame into the past, and the state carried between calls is the last ``k - 1``
+    frames' features.
     """
 
     kind = "mlp"
@@ -274,31 +279,41 @@ class MLPBaseline(ShapeModel):
         super().__init__(config, normalizer)
         c = self.config
         layers: list[nn.Module] = []
-        width = c.n_inputs
+        width = c.n_inputs * c.history
         with _seeded(seed):
             for _ in range(c.num_layers):
                 layers += [nn.Linear(width, c.hidden_size), nn.GELU(), nn.Dropout(c.dropout)]
                 width = c.hidden_size
             self.body = nn.Sequential(*layers)
             self.head = nn.Linear(width, N_OUTPUTS)
+            self._make_sigma_head(width)
+        self.drop = nn.Identity()
 
-    def forward(self, readings, valves, state=None):
-        """Shapes of every unit at every step, each step on its own.
+    def trunk(self, readings, valves, state=None):
+        """Hidden features of every unit at every step, from the step (and its history) alone.
 
         Parameters
         ----------
         readings : (B, T, U, 24) tensor, m
         valves : (B, T, U, 2) tensor
-        state : ignored
-            Accepted for the shared signature.
+        state : (B, history - 1, U, F) tensor, optional
+            Features of the frames before this call (``history > 1`` only; ignored otherwise).
 
         Returns
         -------
-        shapes : (B, T, U, 12, 3) tensor, m
-        state : None
+        y : (B, T, U, hidden_size) tensor
+        state : (B, history - 1, U, F) tensor or None
+            None for the memoryless MLP (``history == 1``).
         """
         x = self.features(readings, valves)
-        return self.decode(self.head(self.body(x))), None
+        k = self.config.history
+        if k == 1:
+            return self.body(x), None
+        T = x.shape[1]
+        past = x[:, :1].expand(-1, k - 1, -1, -1) if state is None else state
+        full = torch.cat([past, x], dim=1)  # (B, k-1+T, U, F)
+        stack = torch.cat([full[:, j:j + T] for j in range(k)], dim=-1)  # oldest first
+        return self.body(stack), full[:, -(k - 1):].detach()
 
 
 MLPRecognizer = ShapeRecognizer

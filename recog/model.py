@@ -87,6 +87,14 @@ class ModelConfig:
         predict around the training-set mean shape.
     strut_length : float
         L, m: fixes the rest shape used by ``residual`` (default from ``simdata.params.GEOMETRY``).
+    sigma : bool
+        Add the uncertainty head: a per-node standard deviation (isotropic, per coordinate, m) from
+        a second linear head on the same hidden features (``ShapeModel.forward_sigma``), trained
+        with a Gaussian negative log-likelihood.  Off by default (older checkpoints have none).
+    history : int
+        MLP only: frames stacked as its input (the current one and ``history - 1`` before it), a
+        window-MLP, i.e. a temporal convolution of kernel ``history``; 1 (default) is the
+        memoryless MLP.  Must be 1 for the LSTM.
     """
 
     hidden_size: int = 64
@@ -95,6 +103,8 @@ class ModelConfig:
     dropout: float = 0.0
     residual: bool = True
     strut_length: float = GEOMETRY.strut_length
+    sigma: bool = False
+    history: int = 1
 
     def __post_init__(self) -> None:
         h = self.hidden_size
@@ -105,7 +115,11 @@ class ModelConfig:
         if isinstance(n, bool) or not isinstance(n, numbers.Integral) or int(n) not in (1, 2):
             raise ValueError(f"ModelConfig.num_layers must be 1 or 2, got {n!r}")
         object.__setattr__(self, "num_layers", int(n))
-        for name in ("neighbour_valves", "residual"):
+        k = self.history
+        if isinstance(k, bool) or not isinstance(k, numbers.Integral) or not 1 <= int(k) <= 200:
+            raise ValueError(f"ModelConfig.history must be an integer in [1, 200], got {k!r}")
+        object.__setattr__(self, "history", int(k))
+        for name in ("neighbour_valves", "residual", "sigma"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"ModelConfig.{name} must be a bool, got {getattr(self, name)!r}")
             object.__setattr__(self, name, bool(getattr(self, name)))
@@ -125,8 +139,13 @@ class ModelConfig:
         return N_READINGS + N_VALVES * (3 if self.neighbour_valves else 1)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-ready dict of the fields."""
-        return dataclasses.asdict(self)
+        """Plain JSON-ready dict of the fields (``sigma`` and ``history`` only where not default,
+        so that checkpoints without them read as before)."""
+        d = dataclasses.asdict(self)
+        for k, default in (("sigma", False), ("history", 1)):
+            if d[k] == default:
+                del d[k]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
@@ -273,6 +292,8 @@ class ShapeModel(nn.Module):
             self.register_buffer(f"norm_{k}", torch.tensor(getattr(norm, k), dtype=torch.float32))
         rest = torch.tensor(frames.rest_shape(self.config.strut_length), dtype=torch.float32)
         self.register_buffer("rest_shape", rest, persistent=False)
+        if self.config.sigma:  # calibration factor on the predicted std (fitted on val after training)
+            self.register_buffer("sigma_scale", torch.ones((), dtype=torch.float32))
 
     # normaliser -------------------------------------------------------------------------------
     @property
@@ -345,9 +366,72 @@ class ShapeModel(nn.Module):
         target = _as_tensor(target, pred)
         return (((pred - target) / self.norm_shape_std) ** 2).mean()
 
-    def forward(self, readings, valves, state=None):  # pragma: no cover - abstract
-        raise NotImplementedError
+    def _make_sigma_head(self, width: int) -> None:
+        """Create ``sigma_head`` (width -> 12 log-std) when ``config.sigma``; call inside ``_seeded``."""
+        if self.config.sigma:
+            self.sigma_head = nn.Linear(width, N_NODES)
+            with torch.no_grad():
+                self.sigma_head.weight.mul_(0.1)
+                self.sigma_head.bias.zero_()
 
+    def node_scale(self) -> torch.Tensor:
+        """(12,) tensor, m: the std a zero sigma-head output means (mean ``shape_std`` per node)."""
+        return self.norm_shape_std.mean(dim=-1)
+
+    def decode_sigma(self, raw: torch.Tensor) -> torch.Tensor:
+        """Sigma-head output ``(..., 12)`` -> per-node std ``(..., 12)`` m (``exp`` of the clamped
+        log-std times :meth:`node_scale` and the calibration factor ``sigma_scale``)."""
+        return torch.exp(raw.clamp(-7.0, 5.0)) * self.node_scale() * self.sigma_scale
+
+    def set_sigma_scale(self, value: float) -> None:
+        """Set the calibration factor on the predicted std (``config.sigma`` models only)."""
+        if not self.config.sigma:
+            raise ValueError("this model has no uncertainty head (config.sigma is false)")
+        if not (math.isfinite(float(value)) and float(value) > 0):
+            raise ValueError(f"sigma_scale must be a finite number > 0, got {value!r}")
+        with torch.no_grad():
+            self.sigma_scale.fill_(float(value))
+
+    def trunk(self, readings, valves, state=None):
+        """Hidden features of every unit and step: ``(B, T, U, H)`` tensor and the carried state."""
+        raise NotImplementedError  # pragma: no cover - abstract
+
+    def forward(self, readings, valves, state=None, *, with_sigma: bool = False):
+        """Shapes of every unit at every step (and, on request, their per-node std).
+
+        Parameters
+        ----------
+        readings : (B, T, U, 24) tensor, m
+        valves : (B, T, U, 2) tensor
+        state : optional
+            Carried from a previous call (model-specific; None starts afresh).
+        with_sigma : bool
+            Also return the per-node std (``config.sigma`` models only; keyword only, so the
+            two-value ``(shapes, state)`` call used by ``mapping`` is unchanged).
+
+        Returns
+        -------
+        shapes : (B, T, U, 12, 3) tensor, m
+            Nodes in each unit's frame.
+        sigma : (B, T, U, 12) tensor, m
+            Only with ``with_sigma``: per-node std of each coordinate (isotropic Gaussian): the
+            true node lies within ``sigma`` of the prediction in each coordinate with
+            probability ~68 %, within ``2 sigma`` ~95 %.
+        state
+            To pass to the next call (None for the memoryless MLP).
+        """
+        if with_sigma and not self.config.sigma:
+            raise ValueError("this model has no uncertainty head (config.sigma is false)")
+        y, state = self.trunk(readings, valves, state)
+        y = self.drop(y)
+        shapes = self.decode(self.head(y))
+        if with_sigma:
+            return shapes, self.decode_sigma(self.sigma_head(y)), state
+        return shapes, state
+
+    def forward_sigma(self, readings, valves, state=None):
+        """``forward(readings, valves, state, with_sigma=True)``: ``(shapes, sigma, state)``."""
+        return self.forward(readings, valves, state, with_sigma=True)
 
 class ShapeLSTM(ShapeModel):
     """One LSTM for every unit (shared weights), a linear head to the unit's 12 nodes.
@@ -374,14 +458,17 @@ class ShapeLSTM(ShapeModel):
                                 dropout=c.dropout if c.num_layers > 1 else 0.0)
             self.drop = nn.Dropout(c.dropout)
             self.head = nn.Linear(c.hidden_size, N_OUTPUTS)
+            self._make_sigma_head(c.hidden_size)
+        if c.history != 1:
+            raise ValueError("ModelConfig.history is for the MLP; the LSTM takes one frame at a time")
 
     def zero_state(self, batch: int, n_units: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Initial ``(h, c)``, each ``(num_layers, batch * n_units, hidden_size)`` zeros."""
         z = self.norm_reading_mean.new_zeros(self.config.num_layers, batch * n_units, self.config.hidden_size)
         return z, z.clone()
 
-    def forward(self, readings, valves, state=None):
-        """Shapes of every unit at every step.
+    def trunk(self, readings, valves, state=None):
+        """LSTM features of every unit at every step.
 
         Parameters
         ----------
@@ -393,17 +480,14 @@ class ShapeLSTM(ShapeModel):
 
         Returns
         -------
-        shapes : (B, T, U, 12, 3) tensor, m
-            Nodes in each unit's frame.
+        y : (B, T, U, hidden_size) tensor
         state : tuple of two (num_layers, B * U, hidden_size) tensors
         """
         x = self.features(readings, valves)
         B, T, U, F = x.shape
         x = x.permute(0, 2, 1, 3).reshape(B * U, T, F)
         y, state = self.lstm(x, state)
-        out = self.head(self.drop(y))  # (B*U, T, 36)
-        shapes = self.decode(out).reshape(B, U, T, N_NODES, 3).permute(0, 2, 1, 3, 4)
-        return shapes, state
+        return y.reshape(B, U, T, -1).permute(0, 2, 1, 3), state
 
 
 # ----------------------------------------------------------------------------------- inference wrapper
@@ -439,6 +523,12 @@ class _LSTMKernel:
             std_out = model.norm_shape_std.detach().to(dt).reshape(-1)
             self.w_head = (model.head.weight.detach().to(dt) * std_out[:, None]).t().contiguous()
             self.b_head = (model.head.bias.detach().to(dt) * std_out + model.shape_base().detach().to(dt).reshape(-1))
+            self.has_sigma = c.sigma
+            if c.sigma:
+                self.w_sig = model.sigma_head.weight.detach().to(dt).t().contiguous()
+                self.b_sig = model.sigma_head.bias.detach().to(dt).clone()
+                self.sig_mult = (model.node_scale() * model.sigma_scale).detach().to(dt).clone()
+                self.sig = torch.empty(U, N_NODES, dtype=dt)
             self.h = torch.zeros(c.num_layers, U, H, dtype=dt)
             self.c = torch.zeros(c.num_layers, U, H, dtype=dt)
             self.gates = torch.empty(U, 4 * H, dtype=dt)
@@ -481,7 +571,14 @@ class _LSTMKernel:
                 torch.mul(g[:, 2 * H:3 * H], tmp, out=h)
                 inp = h
             torch.addmm(self.b_head, inp, self.w_head, out=self.out)
+            if self.has_sigma:
+                torch.addmm(self.b_sig, inp, self.w_sig, out=self.sig)
+                self.sig.clamp_(-7.0, 5.0).exp_().mul_(self.sig_mult)
         return self.out_np.reshape(-1, N_NODES, 3).astype(np.float64)
+
+    def sigma(self) -> np.ndarray:
+        """(U, 12) float: the per-node std of the last step, m."""
+        return self.sig.numpy().astype(np.float64)
 
 
 def _check_step_inputs(readings, valves, n_units: int) -> tuple[np.ndarray, np.ndarray]:
@@ -527,7 +624,21 @@ class ShapeRecognizer:
         self.n_units = int(n_units)
         self._kernel: _LSTMKernel | None = None
         self._state = None
+        self._sigma: np.ndarray | None = None
         self.reset()
+
+    @property
+    def has_sigma(self) -> bool:
+        """Whether the model predicts a per-node standard deviation (``config.sigma``)."""
+        return bool(self.model.config.sigma)
+
+    @property
+    def last_sigma(self) -> np.ndarray | None:
+        """(n_units, 12) float, m: per-node std of the last :meth:`step` (None without an
+        uncertainty head or before the first step).  Odometry weights: ``1 / last_sigma**2``."""
+        if self._kernel is not None and self.has_sigma and self._sigma is not None:
+            return self._kernel.sigma()
+        return self._sigma
 
     def reset(self) -> None:
         """Forget the carried state (start of an episode) and re-snapshot the model's weights."""
@@ -537,6 +648,7 @@ class ShapeRecognizer:
         else:
             self._kernel = None
         self._state = None
+        self._sigma = None
 
     def step(self, readings: np.ndarray, valves: np.ndarray) -> np.ndarray:
         """One time step of every unit, carrying the recurrent state.
@@ -555,29 +667,46 @@ class ShapeRecognizer:
         """
         r, v = _check_step_inputs(readings, valves, self.n_units)
         if self._kernel is not None:
-            return self._kernel.step(r, v)
+            out = self._kernel.step(r, v)
+            if self.has_sigma:
+                self._sigma = True  # marks "a step was taken"; the values live in the kernel
+            return out
         with torch.inference_mode():
-            shapes, self._state = self.model(r[None, None], v[None, None], self._state)
+            if self.has_sigma:
+                shapes, sigma, self._state = self.model.forward_sigma(r[None, None], v[None, None], self._state)
+                self._sigma = sigma[0, 0].cpu().numpy().astype(np.float64)
+            else:
+                shapes, self._state = self.model(r[None, None], v[None, None], self._state)
         return shapes[0, 0].cpu().numpy().astype(np.float64)
 
-    def predict(self, readings: np.ndarray, valves: np.ndarray) -> np.ndarray:
+    def predict(self, readings: np.ndarray, valves: np.ndarray, return_sigma: bool = False):
         """A whole sequence at once from a fresh state (the streaming state is not touched).
 
         Parameters
         ----------
         readings : (T, n_units, 24) float, m
         valves : (T, n_units, 2) float
+        return_sigma : bool
+            Also return the per-node std (models with an uncertainty head only).
 
         Returns
         -------
-        (T, n_units, 12, 3) float
+        shapes : (T, n_units, 12, 3) float
             Equal (to float32 rounding) to ``reset()`` then ``step`` over the T steps.
+        sigma : (T, n_units, 12) float, m
+            Only with ``return_sigma``.
         """
         r, v = _check_sequence_inputs(readings, valves, self.n_units)
+        if return_sigma and not self.has_sigma:
+            raise ValueError("this model has no uncertainty head (config.sigma is false)")
         if len(r) == 0:
-            return np.empty((0, self.n_units, N_NODES, 3))
+            empty = np.empty((0, self.n_units, N_NODES, 3))
+            return (empty, np.empty((0, self.n_units, N_NODES))) if return_sigma else empty
         self.model.eval()
         with torch.inference_mode():
+            if return_sigma:
+                shapes, sigma, _ = self.model.forward_sigma(torch.from_numpy(r)[None], torch.from_numpy(v)[None])
+                return shapes[0].cpu().numpy().astype(np.float64), sigma[0].cpu().numpy().astype(np.float64)
             shapes, _ = self.model(torch.from_numpy(r)[None], torch.from_numpy(v)[None])
         return shapes[0].cpu().numpy().astype(np.float64)
 
@@ -742,6 +871,8 @@ def load_model(path_dir) -> tuple[ShapeModel, dict[str, Any]]:
         Normalizer(**{k: tensors[f"norm_{k}"].double().numpy() for k in _NORM_KEYS})
     except ValueError as exc:
         raise ModelError(f"{w_path}: invalid normaliser ({_one_line(exc)})") from None
+    if config.sigma and not float(tensors["sigma_scale"]) > 0:
+        raise ModelError(f"{w_path}: sigma_scale must be > 0, got {float(tensors['sigma_scale'])}")
     model.load_state_dict({k: v.to(expected[k].dtype) for k, v in tensors.items()}, strict=True)
     model.eval()
     log.info("loaded %s model from %s", kind, path)

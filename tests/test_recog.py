@@ -127,6 +127,8 @@ def test_neighbour_valve_features():
     lambda n: ShapeLSTM(ModelConfig(), n, seed=3),
     lambda n: ShapeLSTM(ModelConfig(hidden_size=16, num_layers=2, neighbour_valves=True, dropout=0.2), n, seed=3),
     lambda n: MLPBaseline(ModelConfig(hidden_size=16, neighbour_valves=True), n, seed=3),
+    lambda n: ShapeLSTM(ModelConfig(hidden_size=16, sigma=True), n, seed=3),
+    lambda n: MLPBaseline(ModelConfig(hidden_size=16, history=4, sigma=True), n, seed=3),
 ])
 def test_streaming_equals_batched(make, data):
     readings, valves, shapes = data
@@ -372,3 +374,37 @@ def test_shipped_default_model_recognises_a_fresh_crawl():
     rest = np.linalg.norm(REST - arrays["nodes/unit"], axis=-1)[25:]
     assert err.mean() < 2.0e-3, err.mean()
     assert err.mean() < 0.25 * rest.mean()  # far better than guessing the rest shape
+
+
+@pytest.mark.parametrize("make", [
+    lambda n: ShapeLSTM(ModelConfig(hidden_size=16, sigma=True), n, seed=3),
+    lambda n: MLPBaseline(ModelConfig(hidden_size=16, history=3, sigma=True), n, seed=4),
+])
+def test_sigma_head_streams_saves_and_keeps_the_shapes_api(make, data, tmp_path):
+    """The uncertainty head: forward still returns (shapes, state); the std comes from the
+    explicit flag / method, equal in streaming and batched use, and survives save/load."""
+    readings, valves, shapes = data
+    model = make(Normalizer.fit(readings, valves, shapes))
+    model.set_sigma_scale(1.7)
+    with torch.no_grad():
+        model.sigma_head.bias.normal_(0.0, 0.3, generator=torch.Generator().manual_seed(0))
+    out = model(torch.as_tensor(readings[:1]), torch.as_tensor(valves[:1]))
+    assert len(out) == 2 and out[0].shape == (1, 30, 5, 12, 3)
+    s1, sig, _ = model.forward_sigma(torch.as_tensor(readings[:1]), torch.as_tensor(valves[:1]))
+    assert sig.shape == (1, 30, 5, 12) and bool((sig > 0).all())
+    torch.testing.assert_close(s1, out[0])
+    rec = ShapeRecognizer(model, n_units=5)
+    assert rec.has_sigma and rec.last_sigma is None
+    batched, bsig = rec.predict(readings[0], valves[0], return_sigma=True)
+    streamed = []
+    for k in range(30):
+        rec.step(readings[0, k], valves[0, k])
+        streamed.append(rec.last_sigma.copy())
+    np.testing.assert_allclose(np.stack(streamed), bsig, rtol=1e-4, atol=1e-9)
+    save_model(tmp_path / "m", model)
+    back, meta = load_model(tmp_path / "m")
+    assert meta["config"]["sigma"] is True and float(back.sigma_scale) == pytest.approx(1.7)
+    _, sig2, _ = back.forward_sigma(torch.as_tensor(readings[:1]), torch.as_tensor(valves[:1]))
+    torch.testing.assert_close(sig2, sig)
+    with pytest.raises(ValueError, match="uncertainty"):
+        ShapeRecognizer(ShapeLSTM(seed=0)).predict(readings[0], valves[0], return_sigma=True)

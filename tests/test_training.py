@@ -390,3 +390,42 @@ def test_ddp_two_cpu_processes(tiny, tmp_path):
             torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-6)
     model, _ = load_model(run / "model")
     assert isinstance(model, ShapeLSTM)
+
+
+def test_uncertainty_covers_known_noise_at_the_nominal_rate():
+    """A model with the uncertainty head, trained with the NLL on shapes that carry a known white
+    noise (1 mm on x, y, z of every node), puts 68 % / 95 % of fresh true coordinates inside 1 / 2
+    predicted sigma; the calibration fit recovers a known scale."""
+    from recog import MLPBaseline, ModelConfig, Normalizer
+    from simdata import frames
+    from training.train import fit_sigma_scale, sigma_nll
+
+    rng = np.random.default_rng(0)
+    rest = frames.rest_shape()
+    A = rng.normal(0.0, 0.2, (24, 36))
+
+    def draw(n):
+        r = 0.06 + 0.005 * rng.standard_normal((1, n, 1, 24))
+        v = rng.random((1, n, 1, 2))
+        noise_mm = 0.5 + 1.5 * v[..., :1, None]  # heteroscedastic: 0.5-2 mm, driven by valve 1
+        s = rest + ((r - 0.06) @ A).reshape(1, n, 1, 12, 3) + 1e-3 * noise_mm * rng.standard_normal((1, n, 1, 12, 3))
+        return [torch.tensor(x, dtype=torch.float32) for x in (r, v, s)] + [noise_mm[..., 0]]
+
+    r, v, s, _ = draw(4000)
+    norm = Normalizer.fit(r[0].numpy(), v[0].numpy(), s[0].numpy())
+    torch.manual_seed(0)
+    model = MLPBaseline(ModelConfig(hidden_size=64, num_layers=1, sigma=True), norm, seed=0)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    for _ in range(400):
+        pred, sig, _ = model(r, v, with_sigma=True)
+        loss = model.normalised_mse(pred, s) + sigma_nll(model, pred, sig, s)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    r2, v2, s2, true_mm = draw(3000)
+    with torch.no_grad():
+        pred, sig, _ = model.forward_sigma(r2, v2)
+    z = ((pred - s2).abs() / sig[..., None]).numpy().ravel()
+    assert abs(np.mean(z < 1) - 0.683) < 0.05 and abs(np.mean(z < 2) - 0.954) < 0.03, (np.mean(z < 1), np.mean(z < 2))
+    assert np.corrcoef(sig.numpy().ravel(), np.broadcast_to(true_mm, sig.shape).ravel())[0, 1] > 0.8
+    assert fit_sigma_scale(np.abs(np.random.default_rng(1).standard_normal(20000)) * 3.0) == pytest.approx(3.0, rel=0.03)

@@ -46,6 +46,9 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--layers", type=int, help="model.num_layers")
     p.add_argument("--neighbour-valves", action=argparse.BooleanOptionalAction, default=None,
                    help="model.neighbour_valves")
+    p.add_argument("--sigma", action=argparse.BooleanOptionalAction, default=None,
+                   help="model.sigma: the per-node uncertainty head (Gaussian NLL, calibrated on val)")
+    p.add_argument("--history", type=int, help="model.history: frames stacked as the MLP's input (window-MLP)")
     p.add_argument("--time-limit", type=float, dest="time_limit_s", help="stop after this many seconds of training")
     p.add_argument("--stop-after", type=int, help="stop after this step with a checkpoint (schedule unchanged)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -55,7 +58,8 @@ def train_parser() -> argparse.ArgumentParser:
 
 def config_from_args(args) -> TrainConfig:
     """The config of a command line: file (or the saved one on --resume, or defaults) + overrides."""
-    model = {"hidden_size": args.hidden, "num_layers": args.layers, "neighbour_valves": args.neighbour_valves}
+    model = {"hidden_size": args.hidden, "num_layers": args.layers, "neighbour_valves": args.neighbour_valves,
+             "sigma": args.sigma, "history": args.history}
     overrides = {"data": args.data, "time_limit_s": args.time_limit_s,
                  **{k: getattr(args, k) for k in DIRECT_FIELDS},
                  "model": {k: v for k, v in model.items() if v is not None} or None}

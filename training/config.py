@@ -98,6 +98,13 @@ class TrainConfig:
     loss : str
         ``"normalised"``: MSE of the node coordinates in units of the training-set std per
         coordinate (``model.normalised_mse``); ``"mm"``: MSE in mm^2.
+    sigma_weight : float
+        Weight of the Gaussian negative log-likelihood of the uncertainty head (``model.sigma``),
+        added to the shape loss (``training.train.sigma_nll``).  After training, the std is
+        calibrated on val by one factor (``sigma_scale``, stored in the model).
+    sigma_detach : bool
+        The NLL scores the std against the detached error (default: the shapes train on ``loss``
+        alone, so the head costs no accuracy); false lets the NLL move the shapes too.
     reading_noise : float
         Std of extra white noise added to the training readings, m (augmentation; 0: off).
     resample_sensor : str
@@ -141,6 +148,8 @@ class TrainConfig:
     min_delta: float = 1e-3
     select: str = "mean_mm"
     loss: str = "normalised"
+    sigma_weight: float = 1.0
+    sigma_detach: bool = True
     reading_noise: float = 0.0
     resample_sensor: str = ""
     resample_every: int = 1
@@ -181,7 +190,8 @@ class TrainConfig:
         if self.burn_in >= self.window:
             raise ConfigError(f"TrainConfig.burn_in ({self.burn_in}) must be smaller than window ({self.window})")
         nums = {"lr": (0.0, False), "min_lr": (0.0, True), "weight_decay": (0.0, True), "grad_clip": (0.0, True),
-                "min_delta": (0.0, True), "reading_noise": (0.0, True), "time_limit_s": (0.0, True)}
+                "min_delta": (0.0, True), "reading_noise": (0.0, True), "time_limit_s": (0.0, True),
+                "sigma_weight": (0.0, True)}
         for name, (lo, inclusive) in nums.items():
             v = getattr(self, name)
             if not _is_num(v) or (float(v) < lo if inclusive else float(v) <= lo):
@@ -195,6 +205,10 @@ class TrainConfig:
         object.__setattr__(self, "betas", (float(b[0]), float(b[1])))
         if not isinstance(self.random_starts, bool):
             bad("random_starts", "true or false", self.random_starts)
+        if not isinstance(self.sigma_detach, bool):
+            bad("sigma_detach", "true or false", self.sigma_detach)
+        if self.kind == "lstm" and self.model.history != 1:
+            bad("model.history", "1 for the LSTM (a stack of past frames is the MLP's option)", self.model.history)
         if self.resample_sensor not in SENSOR_CHOICES:
             bad("resample_sensor", "'' (off) or one of clean, default, harsh", self.resample_sensor)
         if self.select not in SELECTS:

@@ -39,7 +39,7 @@ from simdata.io import write_text_atomic
 import torch
 from torch import nn
 
-from recog import MLPBaseline, ShapeLSTM, ShapeModel, save_model
+from recog import MLPBaseline, ShapeLSTM, ShapeModel, load_model, save_model
 from simdata.dataset import Dataset
 
 from . import checkpoint as ckpt
@@ -148,6 +148,90 @@ def shape_loss(model: ShapeModel, pred: torch.Tensor, target: torch.Tensor, kind
     return model.normalised_mse(pred, target)
 
 
+def sigma_nll(model: ShapeModel, pred: torch.Tensor, sigma: torch.Tensor, target: torch.Tensor,
+              detach: bool = True) -> torch.Tensor:
+    """Gaussian negative log-likelihood of the node coordinates under the per-node std.
+
+    Parameters
+    ----------
+    model : ShapeModel
+        Gives the node scale (the std is measured in units of :meth:`ShapeModel.node_scale`).
+    pred : (..., 12, 3) tensor, m
+    sigma : (..., 12) tensor, m
+        Per-node std of each coordinate.
+    target : (..., 12, 3) tensor, m
+    detach : bool
+        Score the std against the detached error (the shapes keep their MSE loss unchanged and
+        only the std learns from this term); False trains the mean by the NLL too.
+
+    Returns
+    -------
+    () tensor
+        ``mean(0.5 (e / sigma)^2 + log sigma)`` over coordinates (constant dropped).
+    """
+    err = (pred.detach() if detach else pred) - target
+    scale = model.node_scale()
+    s = sigma / scale
+    z2 = (err / scale[:, None]).pow(2).mean(dim=-1) / s.pow(2)  # mean over the 3 coordinates
+    return (0.5 * z2 + torch.log(s)).mean()
+
+
+COVERAGE_LEVELS = (1.0, 2.0)
+NOMINAL_COVERAGE = {1.0: 0.6827, 2.0: 0.9545}
+"""Share of a Gaussian coordinate within 1 and 2 std."""
+
+
+def fit_sigma_scale(z: np.ndarray) -> float:
+    """The factor on the predicted std that best matches the nominal 1- and 2-sigma coverage.
+
+    Parameters
+    ----------
+    z : (n,) float
+        ``|error| / sigma`` per coordinate (validation set, calibration factor 1).
+
+    Returns
+    -------
+    float
+        ``k`` minimising ``sum_c (share(z < c k) - nominal(c))^2`` over c = 1, 2 (grid search).
+    """
+    z = np.sort(np.asarray(z, dtype=np.float64).ravel())
+    if z.size == 0:
+        return 1.0
+    ks = np.geomspace(0.05, 50.0, 1201)
+    cost = np.zeros_like(ks)
+    for c in COVERAGE_LEVELS:
+        share = np.searchsorted(z, c * ks) / z.size
+        cost += (share - NOMINAL_COVERAGE[c]) ** 2
+    return float(ks[int(np.argmin(cost))])
+
+
+@torch.no_grad()
+def calibrate_sigma(model: ShapeModel, split: SplitData, device, max_batch: int = 16) -> dict:
+    """Fit and set ``model.sigma_scale`` on whole episodes of ``split`` (val), from a fresh state.
+
+    Returns
+    -------
+    dict
+        ``sigma_scale``, and the coverage at 1 and 2 sigma before and after.
+    """
+    model.eval()
+    model.set_sigma_scale(1.0)
+    zs = []
+    for e in range(split.n_episodes):
+        p = split.episode(e)
+        r = torch.from_numpy(p["readings"][None]).to(device)
+        v = torch.from_numpy(p["valves"][None]).to(device)
+        pred, sig, _ = model(r, v, with_sigma=True)
+        err = (pred - torch.from_numpy(p["shapes"][None]).to(device)).abs()
+        zs.append((err / sig[..., None]).cpu().numpy().ravel())
+    z = np.concatenate(zs) if zs else np.zeros(0)
+    k = fit_sigma_scale(z)
+    model.set_sigma_scale(k)
+    before = {f"{c:g}sigma": float(np.mean(z < c)) for c in COVERAGE_LEVELS} if z.size else {}
+    after = {f"{c:g}sigma": float(np.mean(z < c * k)) for c in COVERAGE_LEVELS} if z.size else {}
+    return {"sigma_scale": k, "coverage_uncalibrated": before, "coverage": after, "split": split.name}
+
+
 @torch.no_grad()
 def evaluate_split(model: ShapeModel, split: SplitData, config: TrainConfig, dist: Dist,
                    max_batch: int = 16) -> dict[str, float]:
@@ -176,8 +260,12 @@ def evaluate_split(model: ShapeModel, split: SplitData, config: TrainConfig, dis
             r = torch.from_numpy(np.stack([p["readings"] for p in parts])).to(dist.device)
             v = torch.from_numpy(np.stack([p["valves"] for p in parts])).to(dist.device)
             s = torch.from_numpy(np.stack([p["shapes"] for p in parts])).to(dist.device)
-            pred, _ = model(r, v)
-            loss = shape_loss(model, pred, s, config.loss)
+            if model.config.sigma:
+                pred, sig, _ = model(r, v, with_sigma=True)
+                loss = shape_loss(model, pred, s, config.loss) + config.sigma_weight * sigma_nll(model, pred, sig, s)
+            else:
+                pred, _ = model(r, v)
+                loss = shape_loss(model, pred, s, config.loss)
             sq += float(loss) * s.numel()
             n_coords += s.numel()
             d = torch.linalg.vector_norm(pred - s, dim=-1)
@@ -553,8 +641,14 @@ def _train(config: TrainConfig, run: pathlib.Path, dist: Dist, resume: bool, sto
             lr = lr_at(st.step, config)
             for g in opt.param_groups:
                 g["lr"] = lr
-            pred, _ = net(r, v)
-            loss = shape_loss(model, pred[:, config.burn_in:], s[:, config.burn_in:], config.loss)
+            b = config.burn_in
+            if model.config.sigma:
+                pred, sig, _ = net(r, v, with_sigma=True)
+                loss = (shape_loss(model, pred[:, b:], s[:, b:], config.loss) + config.sigma_weight
+                        * sigma_nll(model, pred[:, b:], sig[:, b:], s[:, b:], detach=config.sigma_detach))
+            else:
+                pred, _ = net(r, v)
+                loss = shape_loss(model, pred[:, b:], s[:, b:], config.loss)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if config.grad_clip > 0:
@@ -607,6 +701,14 @@ def _train(config: TrainConfig, run: pathlib.Path, dist: Dist, resume: bool, sto
         last_val = do_eval()
         write_checkpoint(run, model, opt, sampler, st, config, fingerprint, dist)
     log.info("finished: %s; best val %.4g (%.3f mm) at step %d", st.stopped, st.best_val, st.best_mean_mm, st.best_step)
+    if config.model.sigma and dist.is_main and (run / MODEL_DIR / "model.json").is_file():
+        best, meta = load_model(run / MODEL_DIR)
+        best.to(dist.device)
+        cal = calibrate_sigma(best, val_set, dist.device)
+        log.info("uncertainty calibrated on %s: sigma x %.3f; 1/2-sigma coverage %.3f / %.3f (nominal 0.683 / 0.954)",
+                 val_set.name, cal["sigma_scale"], cal["coverage"].get("1sigma", float("nan")),
+                 cal["coverage"].get("2sigma", float("nan")))
+        save_model(run / MODEL_DIR, best.cpu(), extra={**meta["extra"], "calibration": cal})
     return _summary(run, config, st, sampler, window, n_params, train_set, val_set, dist)
 
 
