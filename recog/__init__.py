@@ -13,6 +13,8 @@ Modules
     Streaming step timing (``python -m recog.bench``).
 ``recog.default_model/``
     The shipped trained ShapeLSTM (:func:`load_default`; how it was made: ``docs/training.md``).
+``recog.default_mlp/``
+    The shipped MLP baseline trained on the same data (:func:`load_default_mlp`).
 
 The model and its checkpoint format are described in ``docs/recognition.md``.  ``recog`` does not
 import ``training``; ``mapping`` uses only the names exported here.
@@ -26,6 +28,9 @@ from .model import (FORMAT_NAME, FORMAT_VERSION, ModelConfig, ModelError, Normal
 
 DEFAULT_MODEL_DIR = _pathlib.Path(__file__).resolve().parent / "default_model"
 """Directory of the shipped default model (``model.safetensors`` + ``model.json``)."""
+DEFAULT_MLP_DIR = _pathlib.Path(__file__).resolve().parent / "default_mlp"
+"""Directory of the shipped MLP baseline, trained on the same data as the default model
+(``recog-eval`` compares against it unless told otherwise)."""
 
 
 def resolve_model_dir(path=None) -> _pathlib.Path:
@@ -61,8 +66,13 @@ def load_default() -> ShapeModel:
     return load_model(DEFAULT_MODEL_DIR)[0]
 
 
+def load_default_mlp() -> ShapeModel:
+    """The shipped MLP baseline (:data:`DEFAULT_MLP_DIR`), in eval mode, on the CPU; ModelError if unusable."""
+    return load_model(DEFAULT_MLP_DIR)[0]
+
+
 __all__ = [
-    "DEFAULT_MODEL_DIR", "FORMAT_NAME", "FORMAT_VERSION", "GeometricBaseline", "MLPBaseline", "MLPRecognizer",
+    "DEFAULT_MLP_DIR", "load_default_mlp", "DEFAULT_MODEL_DIR", "FORMAT_NAME", "FORMAT_VERSION", "GeometricBaseline", "MLPBaseline", "MLPRecognizer",
     "ModelConfig", "ModelError", "Normalizer", "ShapeLSTM", "ShapeModel", "ShapeRecognizer", "length_jacobian",
     "load_default", "load_model", "load_model_dir", "resolve_model_dir", "save_model",
 ]

@@ -337,15 +337,35 @@ def test_evaluation_writes_metrics_and_plots(tiny, lstm_run, mlp_run, tmp_path):
     assert on_disk["vs_sensor"]["clean"]["geometric"]["mean_mm"] < on_disk["vs_sensor"]["harsh"]["geometric"]["mean_mm"]
 
 
-def test_evaluation_trains_a_quick_mlp_when_none_is_given(tiny, lstm_run, tmp_path, monkeypatch):
+def test_evaluation_trains_a_baseline_only_on_request_and_never_scores_it_on_its_data(tiny, lstm_run, tmp_path,
+                                                                                       monkeypatch):
     import training.evaluate as te
 
     monkeypatch.setitem(te.QUICK_MLP, "max_steps", 3)
     monkeypatch.setitem(te.QUICK_MLP, "eval_interval", 3)
-    doc = evaluate(lstm_run[0], tiny, tmp_path / "eval", geo_frames=0, levels=(), max_frames=10, progress=False)
+    doc = evaluate(lstm_run[0], tiny, tmp_path / "eval", train_baseline=True, geo_frames=0, levels=(), max_frames=10,
+                   progress=False)
     assert doc["mlp_source"].startswith("quick") and doc["n_frames_all"] == 10 and "geometric" not in doc
     model, _ = load_model(tmp_path / "eval" / "mlp_quick" / "model")
     assert isinstance(model, MLPBaseline)
+    with pytest.raises(ValueError, match="cannot be scored"):
+        evaluate(lstm_run[0], tiny, tmp_path / "eval2", split="train", train_baseline=True, geo_frames=0, levels=())
+    # by default the shipped MLP baseline (trained on the shipped LSTM's data) is the comparison
+    doc = evaluate(lstm_run[0], tiny, tmp_path / "eval3", geo_frames=0, levels=(), max_frames=10, progress=False)
+    assert doc["mlp_source"].startswith("shipped") and not (tmp_path / "eval3" / "mlp_quick").exists()
+
+
+def test_evaluation_of_an_uncertainty_model_reports_calibration_units_and_drift(tiny, tmp_path):
+    run = tmp_path / "sig"
+    train(cfg(tiny, max_steps=10, model={"hidden_size": 16, "sigma": True}), run, progress=False)
+    model, meta = load_model(run / "model")
+    assert model.config.sigma and meta["extra"]["calibration"]["sigma_scale"] > 0
+    doc = evaluate(run, tiny, tmp_path / "ev", mlp_path=run, geo_frames=10, geo_segment=5, levels=(), progress=False)
+    assert doc["subsample"]["burn_in_frames"] == -1 and doc["geometric"]["n"] == 10 * 5 * 12
+    c = doc["calibration"]["all"]
+    assert 0 <= c["coord_1sigma"] <= c["coord_2sigma"] <= 1 and c["n"] == 25 * 5 * 12
+    assert set(doc["per_unit"]) == {f"unit{k}" for k in range(5)} and len(doc["drift"]["model"]) == 4
+    assert "calibration_within_5_points" in doc["targets"]
 
 
 # ------------------------------------------------------------------------------------- CLI and DDP

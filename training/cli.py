@@ -103,10 +103,17 @@ def eval_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="test", choices=["train", "val", "test"])
     p.add_argument("--max-frames", type=int, help="evaluate at most this many frames (first frames of each episode)")
     p.add_argument("--mlp", type=pathlib.Path, help="trained MLP baseline (run or model directory); "
-                                                    "default: train a quick one into OUT/mlp_quick")
+                                                    "default: the shipped one, recog/default_mlp")
+    p.add_argument("--train-baseline", action="store_true",
+                   help="instead train a quick MLP on this dataset's train split into OUT/mlp_quick "
+                        "(not allowed with --split train)")
     p.add_argument("--geo-frames", type=int, default=1500, help="scored frames of the geometric subsample (0: skip it)")
     p.add_argument("--geo-segment", type=int, default=50, help="scored frames per geometric segment")
-    p.add_argument("--geo-burn-in", type=int, default=25, help="unscored frames streamed before each segment")
+    p.add_argument("--geo-burn-in", default="full",
+                   help="unscored frames streamed before each segment, or 'full' (default): stream each episode "
+                        "from its first frame, the history the learned models see")
+    p.add_argument("--geo-episodes", type=int, default=8,
+                   help="episodes (spread over the world families) the geometric baseline runs on (0: all)")
     p.add_argument("--geo-slack-frames", type=int, default=300, help="extra geometric frames with slack threads")
     p.add_argument("--levels", default=",".join(LEVELS), help="sensor levels to sweep ('' for none)")
     p.add_argument("--seed", type=int, default=0, help="seed of the re-applied sensor noise")
@@ -119,9 +126,22 @@ def eval_parser() -> argparse.ArgumentParser:
 def eval_main(argv: list[str] | None = None) -> int:
     """``recog-eval``: 0 ok, 2 for a bad model, dataset or option (one line on stderr)."""
     args = eval_parser().parse_args(argv)
+    if str(args.geo_burn_in).strip().lower() == "full":
+        args.geo_burn_in = -1
+    else:
+        try:
+            args.geo_burn_in = int(args.geo_burn_in)
+        except ValueError:
+            print(f"recog-eval: error: --geo-burn-in must be 'full' or an integer >= 0, got {args.geo_burn_in!r}",
+                  file=sys.stderr)
+            return 2
+        if args.geo_burn_in < 0:
+            print(f"recog-eval: error: --geo-burn-in must be 'full' or an integer >= 0, got {args.geo_burn_in}",
+                  file=sys.stderr)
+            return 2
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     for name, v, lo in (("--max-frames", args.max_frames, 1), ("--geo-frames", args.geo_frames, 0),
-                        ("--geo-segment", args.geo_segment, 1), ("--geo-burn-in", args.geo_burn_in, 0),
+                        ("--geo-segment", args.geo_segment, 1), ("--geo-episodes", args.geo_episodes, 0),
                         ("--geo-slack-frames", args.geo_slack_frames, 0), ("--threads", args.threads, 0)):
         if v is not None and v < lo:
             print(f"recog-eval: error: {name} must be >= {lo}, got {v}", file=sys.stderr)
@@ -131,7 +151,8 @@ def eval_main(argv: list[str] | None = None) -> int:
     levels = tuple(x.strip() for x in args.levels.split(",") if x.strip())
     try:
         doc = evaluate(args.model, args.data, args.out, split=args.split, max_frames=args.max_frames, mlp_path=args.mlp,
-                       geo_frames=args.geo_frames, geo_segment=args.geo_segment, geo_burn_in=args.geo_burn_in,
+                       train_baseline=args.train_baseline, geo_frames=args.geo_frames, geo_segment=args.geo_segment,
+                       geo_burn_in=args.geo_burn_in, geo_episodes=args.geo_episodes,
                        geo_slack_frames=args.geo_slack_frames, levels=levels, seed=args.seed,
                        progress=not args.no_progress)
     except (ModelError, DatasetError, ConfigError, ValueError) as exc:
@@ -150,6 +171,10 @@ def eval_main(argv: list[str] | None = None) -> int:
         print(f"  LSTM vs better baseline ({imp['better_baseline']}): {100 * imp['overall']:.0f} % lower mean error"
               + (f"; with slack threads ({imp['better_baseline_with_slack']}): {100 * imp['with_slack']:.0f} %"
                  if imp["with_slack"] is not None else ""))
+    if "calibration" in doc:
+        c = doc["calibration"]["all"]
+        print(f"  uncertainty: {100 * c['coord_1sigma']:.1f} % / {100 * c['coord_2sigma']:.1f} % of true coordinates "
+              f"within 1 / 2 sigma (nominal 68.3 / 95.4 %)")
     print(f"wrote {args.out / 'metrics.json'}")
     return 0
 

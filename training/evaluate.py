@@ -58,7 +58,25 @@ QUICK_MLP = {"kind": "mlp", "model": {"hidden_size": 256, "num_layers": 2}, "win
              "burn_in": 0, "batch_size": 64, "lr": 2e-3, "min_lr": 1e-4, "warmup_steps": 100, "max_steps": 1500,
              "eval_interval": 250, "patience": 0, "random_starts": True}
 """Settings of the MLP trained when ``--mlp`` is not given."""
-TARGETS = {"mean_mm": 1.3, "p95_mm": 4.0, "improvement": 0.30}
+TARGETS = {"mean_mm": 1.3, "p95_mm": 4.0, "improvement": 0.30, "calibration_points": 0.05}
+FULL_HISTORY = -1
+"""``geo_burn_in`` value: stream the geometric baseline from each episode's first frame."""
+
+
+def pick_episodes(worlds: list[str], n: int) -> list[int]:
+    """``n`` episode indices spread over the world families (round robin, in order), 0 or >= all: all."""
+    if n <= 0 or n >= len(worlds):
+        return list(range(len(worlds)))
+    fam: dict[str, list[int]] = {}
+    for e, w in enumerate(worlds):
+        fam.setdefault(w, []).append(e)
+    order, k = [], 0
+    while len(order) < n:
+        for w in sorted(fam):
+            if k < len(fam[w]) and len(order) < n:
+                order.append(fam[w][k])
+        k += 1
+    return sorted(order)
 
 
 # ============================================================================ models and errors
@@ -83,6 +101,58 @@ def predict_split(model: ShapeModel, readings: np.ndarray, split: SplitData, thr
         s = slice(int(split.starts[e]), int(split.starts[e + 1]))
         out[s] = rec.predict(readings[s], split.valves[s])
     return out
+
+
+def predict_sigma(model: ShapeModel, readings: np.ndarray, split: SplitData) -> np.ndarray:
+    """Per-node std of every frame (models with an uncertainty head), each episode from a fresh state.
+
+    Returns
+    -------
+    (N, U, 12) float32, m
+    """
+    U = split.readings.shape[1]
+    rec = ShapeRecognizer(model, n_units=U)
+    out = np.empty(split.shapes.shape[:-1], np.float32)
+    for e in range(split.n_episodes):
+        s = slice(int(split.starts[e]), int(split.starts[e + 1]))
+        out[s] = rec.predict(readings[s], split.valves[s], return_sigma=True)[1]
+    return out
+
+
+CHI3_RADIUS = {0.6827: 1.8786, 0.9545: 2.7955}
+"""Radius (in sigma) of the 3-D isotropic Gaussian ball holding 68.27 % / 95.45 % of the mass."""
+
+
+def calibration(pred: np.ndarray, sigma: np.ndarray, true: np.ndarray) -> dict:
+    """Coverage of the predicted per-node std.
+
+    Parameters
+    ----------
+    pred, true : (..., 12, 3) float, m
+    sigma : (..., 12) float, m
+
+    Returns
+    -------
+    dict
+        ``coord_1sigma`` / ``coord_2sigma``: share of true coordinates within 1 / 2 predicted std
+        (nominal 0.683 / 0.954); ``node_68`` / ``node_95``: share of true nodes inside the ball of
+        the 68 / 95 % radius of a 3-D Gaussian (1.88 / 2.80 sigma); ``mean_sigma_mm``,
+        ``rms_error_over_sigma`` (1 if calibrated), ``corr_sigma_error`` (per node), ``n``.
+    """
+    e = np.abs(np.asarray(pred, np.float64) - np.asarray(true, np.float64))
+    s = np.asarray(sigma, np.float64)
+    ok = np.isfinite(e).all(axis=-1) & np.isfinite(s)
+    e, s = e[ok], s[ok]
+    if s.size == 0:
+        return {"n": 0}
+    z = e / s[:, None]
+    d = np.linalg.norm(e, axis=-1) / s
+    err = np.linalg.norm(e, axis=-1)
+    corr = float(np.corrcoef(s, err)[0, 1]) if s.size > 2 and np.std(s) > 0 else None
+    return {"coord_1sigma": float(np.mean(z < 1.0)), "coord_2sigma": float(np.mean(z < 2.0)),
+            "node_68": float(np.mean(d < CHI3_RADIUS[0.6827])), "node_95": float(np.mean(d < CHI3_RADIUS[0.9545])),
+            "mean_sigma_mm": float(s.mean() * 1e3), "rms_error_over_sigma": float(np.sqrt(np.mean(z ** 2))),
+            "corr_sigma_error": corr, "n": int(s.size)}
 
 
 def node_errors_mm(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
@@ -170,6 +240,10 @@ def run_geometric(readings: np.ndarray, split: SplitData, segments, burn_in: int
                   desc: str = "geometric") -> tuple[np.ndarray, float]:
     """The geometric baseline on scored segments, each streamed from the rest shape after a burn-in.
 
+    ``burn_in < 0`` (``FULL_HISTORY``) warms it up on the same history the learned models see:
+    one stream per episode from its first frame (the settled robot) through its last scored
+    frame, scoring the segments on the way.
+
     Returns
     -------
     pred : (N, U, 12, 3) float64
@@ -180,6 +254,17 @@ def run_geometric(readings: np.ndarray, split: SplitData, segments, burn_in: int
     U = split.readings.shape[1]
     geo = GeometricBaseline(n_units=U)
     pred = np.full(split.shapes.shape, np.nan)
+    if burn_in < 0:  # one stream per episode from frame 0 to its last scored frame
+        by_ep: dict[int, list] = {}
+        for e, s, b in segments:
+            by_ep.setdefault(e, []).append((s, b))
+        streams = [(e, 0, max(b for _, b in v)) for e, v in sorted(by_ep.items())]
+        keep = np.zeros(len(split.shapes), bool)
+        for e, s, b in segments:
+            keep[int(split.starts[e]) + s:int(split.starts[e]) + b] = True
+        full, per = run_geometric(readings, split, streams, 0, progress, desc)
+        pred[keep] = full[keep]
+        return pred, per
     n_steps = sum(min(burn_in, s) + (b - s) for _, s, b in segments)
     from tqdm import tqdm
 
@@ -261,7 +346,8 @@ def quick_mlp(data, out: pathlib.Path, progress: bool) -> pathlib.Path:
 
 
 def evaluate(model_path, data, out, *, split: str = "test", max_frames: int | None = None, mlp_path=None,
-             geo_frames: int = 1500, geo_segment: int = 50, geo_burn_in: int = 25, geo_slack_frames: int = 300,
+             train_baseline: bool = False, geo_frames: int = 1500, geo_segment: int = 50,
+             geo_burn_in: int = FULL_HISTORY, geo_episodes: int = 8, geo_slack_frames: int = 300,
              levels=LEVELS, seed: int = 0, progress: bool = True) -> dict:
     """Evaluate and write ``out/metrics.json`` and the plots; returns the metrics.
 
@@ -278,9 +364,15 @@ def evaluate(model_path, data, out, *, split: str = "test", max_frames: int | No
     max_frames : int, optional
         Cap on the frames evaluated (the first frames of each episode).
     mlp_path : path, optional
-        A trained MLP baseline; None trains :data:`QUICK_MLP`.
-    geo_frames, geo_segment, geo_burn_in, geo_slack_frames : int
-        Geometric-baseline subsample (module docstring); ``geo_frames=0`` skips the baseline.
+        A trained MLP baseline; None uses the shipped one (:data:`recog.DEFAULT_MLP_DIR`, trained
+        on the same data as the shipped LSTM).
+    train_baseline : bool
+        Instead, train :data:`QUICK_MLP` on this dataset's train split (into ``out/mlp_quick``);
+        refused for ``split="train"``, so it is never scored on the episodes it saw.
+    geo_frames, geo_segment, geo_burn_in, geo_episodes, geo_slack_frames : int
+        Geometric-baseline subsample (module docstring); ``geo_frames=0`` skips the baseline,
+        ``geo_burn_in=FULL_HISTORY`` (-1, default) streams it from each episode's start,
+        ``geo_episodes`` (0: all) limits it to that many episodes spread over the families.
     levels : sequence of str
         Sensor levels of the sweep (empty: no sweep).
     seed : int
@@ -297,6 +389,10 @@ def evaluate(model_path, data, out, *, split: str = "test", max_frames: int | No
         raise ValueError(f"unknown sensor level(s) {bad}; expected {', '.join(LEVELS)}")
     model, meta = load_model_dir(model_path)
     mlp_meta = None
+    if mlp_path is not None and train_baseline:
+        raise ValueError("give either --mlp or --train-baseline, not both")
+    if train_baseline and split == "train":
+        raise ValueError("--train-baseline trains on the train split: it cannot be scored on it (use val or test)")
     if mlp_path is not None:
         mlp, mlp_meta = load_model_dir(mlp_path)
     ds = Dataset(data)
@@ -304,10 +400,16 @@ def evaluate(model_path, data, out, *, split: str = "test", max_frames: int | No
         raise DatasetError(f"{ds.root}: no episodes in the {split!r} split")
     out.mkdir(parents=True, exist_ok=True)
     mlp_source = "given"
-    if mlp_path is None:
+    if train_baseline:
         mlp_path = quick_mlp(data, out, progress)
         mlp, mlp_meta = load_model(mlp_path)
-        mlp_source = f"quick (training.evaluate.QUICK_MLP, {QUICK_MLP['max_steps']} steps)"
+        mlp_source = f"quick, trained on this dataset's train split (training.evaluate.QUICK_MLP, {QUICK_MLP['max_steps']} steps)"
+    elif mlp_path is None:
+        from recog import DEFAULT_MLP_DIR
+
+        mlp_path = DEFAULT_MLP_DIR
+        mlp, mlp_meta = load_model(mlp_path)
+        mlp_source = "shipped (recog/default_mlp)"
     if mlp.kind != "mlp":
         log.warning("--mlp %s holds a %r model, not an MLP", mlp_path, mlp.kind)
     data_split = truncate(load_split(ds, split, with_lengths=True, progress=progress), max_frames)
@@ -323,12 +425,18 @@ def evaluate(model_path, data, out, *, split: str = "test", max_frames: int | No
         conditions[lv] = readings_at_level(data_split, lv, rate, seed).astype(np.float32)
 
     # geometric subsample (the same frames for every method in the side-by-side table)
-    segs = uniform_segments(data_split.episode_lengths, geo_frames, geo_segment, geo_burn_in)
+    geo_eps = pick_episodes(list(data_split.worlds), geo_episodes)
+    lens = np.asarray(data_split.episode_lengths)
+    segs = [(geo_eps[e], s, b) for e, s, b in uniform_segments(lens[geo_eps], geo_frames, geo_segment,
+                                                               max(geo_burn_in, 0))]
     scored = np.zeros(N, bool)
     for e, s, b in segs:
         scored[data_split.starts[e] + s:data_split.starts[e] + b] = True
     slack_n = slack_counts(data_split.lengths)  # (N, U), from the true lengths
     slack_segs = slack_segments(slack_n.any(axis=1), data_split, scored, geo_slack_frames) if geo_frames else []
+    if geo_burn_in < 0:  # full history: the slack segments only where the stream passes anyway
+        last = {e: max(b for ee, _, b in segs if ee == e) for e in {e for e, _, _ in segs}}
+        slack_segs = [(e, s, b) for e, s, b in slack_segs if e in last and b <= last[e]]
 
     results: dict[str, dict] = {}
     torch_threads = torch.get_num_threads()
@@ -368,10 +476,12 @@ def evaluate(model_path, data, out, *, split: str = "test", max_frames: int | No
         "n_frames": int(sub.sum()), "n_unit_frames": int(sub.sum() * U), "n_node_errors": int(sub.sum() * U * 12),
         "n_frames_all": int(N), "n_episodes": data_split.n_episodes, "rate_hz": rate,
         "subsample": {"geo_frames": geo_frames, "segments": len(segs), "segment_frames": geo_segment,
-                      "burn_in_frames": geo_burn_in,
-                      "description": "side-by-side table: per episode evenly spaced segments of scored frames, the "
-                                     "geometric baseline streaming each from the rest shape after unscored burn-in "
-                                     "frames; learned models run over whole episodes"},
+                      "burn_in_frames": geo_burn_in, "episodes": [int(data_split.indices[e]) for e in geo_eps],
+                      "description": "side-by-side table: in the chosen episodes (spread over the world families) "
+                                     "evenly spaced segments of scored frames; the geometric baseline streams "
+                                     + ("each episode from its first frame (the history the learned models see)"
+                                        if geo_burn_in < 0 else "each segment from the rest shape after unscored "
+                                        "burn-in frames") + "; learned models run over whole episodes"},
     }
     doc.update(table(sub, rec))
     doc["all_frames"] = {"model": summarise(rec["model"]), "mlp": summarise(rec["mlp"])}
@@ -418,6 +528,36 @@ def evaluate(model_path, data, out, *, split: str = "test", max_frames: int | No
                            for i in range(len(edges))]
     doc["over_time"] = ot
 
+    # per unit position (index 0 is the rear end of the robot at its start pose), drift summary
+    doc["per_unit"] = {f"unit{k}": {**table(sub, rec, np.eye(U, dtype=bool)[k][None].repeat(N, 0)),
+                                    "all_frames": {m: summarise(rec[m][:, k]) for m in ("model", "mlp")}}
+                       for k in range(U)}
+    t_max = float(t_in_ep.max()) if N else 0.0
+    doc["drift"] = {"bins_s": [[0, 10], [10, 30], [30, 60], [60, max(60.0, t_max + 1)]]}
+    for m in ("model", "mlp"):
+        doc["drift"][m] = [summarise(rec[m][(t_in_ep >= a) & (t_in_ep < b)])["mean_mm"] for a, b in doc["drift"]["bins_s"]]
+    if geo_frames:
+        doc["drift"]["geometric"] = [summarise(rec["geometric"][(t_in_ep >= a) & (t_in_ep < b) & sub])["mean_mm"]
+                                     for a, b in doc["drift"]["bins_s"]]
+
+    # uncertainty calibration (models with a sigma head): recorded readings, all frames
+    if model.config.sigma:
+        pred_m = predict_split(model, data_split.readings, data_split)
+        sig = predict_sigma(model, data_split.readings, data_split)
+        cal = {"all": calibration(pred_m, sig, true), "nominal": {"coord_1sigma": 0.6827, "coord_2sigma": 0.9545,
+                                                                   "node_68": 0.6827, "node_95": 0.9545},
+               "sigma_scale": float(model.sigma_scale), "per_world": {}, "per_unit": {}}
+        for w in sorted(set(data_split.worlds)):
+            fm = np.isin(episode_of, [e for e, ww in enumerate(data_split.worlds) if ww == w])
+            cal["per_world"][w] = calibration(pred_m[fm], sig[fm], true[fm])
+        for k in range(U):
+            cal["per_unit"][f"unit{k}"] = calibration(pred_m[:, k], sig[:, k], true[:, k])
+        err_all = node_errors_mm(pred_m, true).ravel()
+        q = np.quantile(sig.ravel(), [0.0, 0.25, 0.5, 0.75, 1.0])
+        cal["error_by_sigma_quartile_mm"] = [float(err_all[(sig.ravel() >= a) & (sig.ravel() <= b)].mean())
+                                             for a, b in zip(q[:-1], q[1:])]
+        doc["calibration"] = cal
+
     # sensor levels
     doc["vs_sensor"] = {name: {**table(sub, res), "all_frames": {m: summarise(res[m]) for m in ("model", "mlp")}}
                         for name, res in results.items()}
@@ -441,6 +581,11 @@ def evaluate(model_path, data, out, *, split: str = "test", max_frames: int | No
         "30pct_better_overall": imp is not None and imp >= TARGETS["improvement"],
         "30pct_better_with_slack": imp_s is not None and imp_s >= TARGETS["improvement"],
     }
+    if "calibration" in doc:
+        c = doc["calibration"]["all"]
+        doc["targets"]["calibration_within_5_points"] = bool(
+            abs(c["coord_1sigma"] - 0.6827) <= TARGETS["calibration_points"]
+            and abs(c["coord_2sigma"] - 0.9545) <= TARGETS["calibration_points"])
     timing["total_s"] = time.perf_counter() - t_start
     timing["torch_threads"] = torch_threads
     doc["timing"] = timing
