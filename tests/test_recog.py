@@ -355,6 +355,26 @@ def test_prints_nothing(capsys, tmp_path, data):
     assert out.out == "" and out.err == ""
 
 
+def _bend_crawl(seed: int, duration: float = 6.0):
+    """A fresh crawl (master seed not used for the shipped data) in a seeded channel, started with
+    the robot's rear end around the end of the straight lead-in, so that it crawls in the bend."""
+    import dataclasses
+
+    from simdata import worlds as W
+    from simdata.generate import GenerateConfig, draw_episode, simulate_episode, START_MARGIN
+
+    config = GenerateConfig(episodes=1, worlds=("channel",), seed=seed, duration=duration, eval_duration=0.0)
+    spec = draw_episode(config, 0)
+    p = spec.world_params
+    length = p["lead_in"] + p["bend_radius"] * np.radians(p["angle_deg"]) + p["lead_out"]
+    hi = length - START_MARGIN
+    starts = p["lead_in"] + np.array([-0.2, -0.15, -0.25, -0.1, -0.3, -0.05, -0.35, 0.0, -0.4, 0.1, 0.2])
+    u = tuple(float(np.clip((s - W.DEFAULT_START_S) / (hi - W.DEFAULT_START_S), 0.0, 1.0)) for s in starts)
+    spec = dataclasses.replace(spec, start_u=u)
+    arrays, attrs = simulate_episode(config, spec)
+    return arrays, attrs, p
+
+
 def test_shipped_default_model_recognises_a_fresh_crawl():
     """The shipped model loads without pickle, is small, and tracks a crawl in an unseen cave."""
     import recog
@@ -408,3 +428,20 @@ def test_sigma_head_streams_saves_and_keeps_the_shapes_api(make, data, tmp_path)
     torch.testing.assert_close(sig2, sig)
     with pytest.raises(ValueError, match="uncertainty"):
         ShapeRecognizer(ShapeLSTM(seed=0)).predict(readings[0], valves[0], return_sigma=True)
+
+
+def test_shipped_model_stays_on_target_through_a_bend():
+    """The shipped model (trained on seed-1 data) on a fresh crawl in an unseen channel whose robot
+    sits across the end of the lead-in and the bend: mean node error under the 1.3 mm target and
+    p95 under 4 mm (default sensor), with a calibrated uncertainty."""
+    arrays, attrs, p = _bend_crawl(seed=4242)
+    assert attrs["episode"]["start_s"] >= p["lead_in"] - 0.4  # the robot (~0.45 m) reaches into the bend
+    net = recog.load_default()
+    rec = ShapeRecognizer(net, n_units=5)
+    pred, sigma = rec.predict(arrays["thread/reading"], arrays["valves"], return_sigma=True)
+    err = np.linalg.norm(pred - arrays["nodes/unit"], axis=-1)[25:]
+    assert err.mean() < 1.3e-3 and np.percentile(err, 95) < 4.0e-3, (err.mean(), np.percentile(err, 95))
+    z = np.abs(pred - arrays["nodes/unit"])[25:] / sigma[25:, ..., None]
+    assert 0.5 < np.mean(z < 1) < 0.85 and np.mean(z < 2) > 0.85, (np.mean(z < 1), np.mean(z < 2))
+    mlp = recog.load_default_mlp()
+    assert isinstance(mlp, MLPBaseline)

@@ -92,7 +92,7 @@ def test_config_files_round_trip(tmp_path):
 
 
 def test_shipped_configs_load():
-    for name in ("recog_default.yaml", "mlp_default.yaml"):
+    for name in ("recog_default.yaml", "mlp_default.yaml", "wmlp.yaml"):
         c = TrainConfig.from_file(ROOT / "configs" / name)
         assert c.kind in ("lstm", "mlp")
 

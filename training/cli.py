@@ -25,7 +25,7 @@ from .train import train
 
 
 DIRECT_FIELDS = ("kind", "max_steps", "batch_size", "lr", "window", "stride", "burn_in", "warmup_steps",
-                 "eval_interval", "patience", "seed", "device", "threads", "num_workers")
+                 "eval_interval", "patience", "seed", "device", "threads", "num_workers", "train_worlds")
 """TrainConfig fields with a command-line flag of the same name."""
 
 

@@ -114,6 +114,9 @@ class TrainConfig:
         the epoch).  Validation always uses the recorded readings.
     resample_every : int
         Epochs between two draws of ``resample_sensor``.
+    train_worlds : int
+        Train on the first N training episodes only (each has its own world; 0: all): the
+        data-size curve of ``docs/training.md``.  Validation is unchanged.
     seed : int
         Seeds the weights, the window order and offsets, dropout and the augmentation noise.
     num_workers : int
@@ -153,6 +156,7 @@ class TrainConfig:
     reading_noise: float = 0.0
     resample_sensor: str = ""
     resample_every: int = 1
+    train_worlds: int = 0
     seed: int = 0
     num_workers: int = 0
     threads: int = 0
@@ -181,7 +185,7 @@ class TrainConfig:
         if not isinstance(self.model, ModelConfig):
             bad("model", "a mapping of ModelConfig fields", self.model)
         ints = {"window": 2, "stride": 1, "burn_in": 0, "batch_size": 1, "warmup_steps": 0, "max_steps": 1,
-                "max_epochs": 0, "eval_interval": 1, "patience": 0, "resample_every": 1, "seed": 0, "num_workers": 0, "threads": 0}
+                "max_epochs": 0, "eval_interval": 1, "patience": 0, "resample_every": 1, "train_worlds": 0, "seed": 0, "num_workers": 0, "threads": 0}
         for name, lo in ints.items():
             v = getattr(self, name)
             if not _is_int(v) or int(v) < lo:

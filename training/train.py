@@ -548,6 +548,9 @@ def _train(config: TrainConfig, run: pathlib.Path, dist: Dist, resume: bool, sto
     ds = Dataset(config.data)  # one snapshot of info.json (a dataset may still be growing)
     train_set, val_set = train_val(ds, num_workers=config.num_workers, with_lengths=bool(config.resample_sensor),
                                    progress=progress and dist.is_main)
+    if config.train_worlds and config.train_worlds < train_set.n_episodes:
+        log.info("using the first %d of %d training episodes (train_worlds)", config.train_worlds, train_set.n_episodes)
+        train_set = train_set.subset(list(range(config.train_worlds)), "train")
     resampler = (SensorResampler(train_set, config.resample_sensor, ds.rate_hz, config.seed, config.resample_every)
                  if config.resample_sensor else None)
     fingerprint = split_fingerprint(ds, "train") + "/" + split_fingerprint(ds, "val")
