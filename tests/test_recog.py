@@ -387,7 +387,7 @@ def test_shipped_default_model_recognises_a_fresh_crawl():
     assert isinstance(net, ShapeLSTM)
     # A seed the training set (seed 1) did not use; 4 s of crawling into a cave with the default
     # sensor.  From the entrance: a unit jammed in a tight bend is a known hard case (docs/training.md).
-    config = GenerateConfig(episodes=1, worlds=("cave",), seed=987, duration=4.0, random_start=False)
+    config = GenerateConfig(episodes=1, worlds=("cave",), seed=987, duration=4.0, eval_duration=0.0, random_start=False)
     arrays, _ = simulate_episode(config, draw_episode(config, 0))
     pred = ShapeRecognizer(net, n_units=5).predict(arrays["thread/reading"], arrays["valves"])
     err = np.linalg.norm(pred - arrays["nodes/unit"], axis=-1)[25:]  # after a 0.5 s warm-up
