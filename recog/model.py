@@ -95,6 +95,9 @@ class ModelConfig:
         MLP only: frames stacked as its input (the current one and ``history - 1`` before it), a
         window-MLP, i.e. a temporal convolution of kernel ``history``; 1 (default) is the
         memoryless MLP.  Must be 1 for the LSTM.
+    encoder : int
+        LSTM only: width of a per-frame encoder (two GELU layers, applied to every frame before
+        the LSTM: the MLP's per-frame capacity with memory on top); 0 (default): none.
     """
 
     hidden_size: int = 64
@@ -105,6 +108,7 @@ class ModelConfig:
     strut_length: float = GEOMETRY.strut_length
     sigma: bool = False
     history: int = 1
+    encoder: int = 0
 
     def __post_init__(self) -> None:
         h = self.hidden_size
@@ -119,6 +123,10 @@ class ModelConfig:
         if isinstance(k, bool) or not isinstance(k, numbers.Integral) or not 1 <= int(k) <= 200:
             raise ValueError(f"ModelConfig.history must be an integer in [1, 200], got {k!r}")
         object.__setattr__(self, "history", int(k))
+        w = self.encoder
+        if isinstance(w, bool) or not isinstance(w, numbers.Integral) or not 0 <= int(w) <= 4096:
+            raise ValueError(f"ModelConfig.encoder must be an integer in [0, 4096], got {w!r}")
+        object.__setattr__(self, "encoder", int(w))
         for name in ("neighbour_valves", "residual", "sigma"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"ModelConfig.{name} must be a bool, got {getattr(self, name)!r}")
@@ -142,7 +150,7 @@ class ModelConfig:
         """Plain JSON-ready dict of the fields (``sigma`` and ``history`` only where not default,
         so that checkpoints without them read as before)."""
         d = dataclasses.asdict(self)
-        for k, default in (("sigma", False), ("history", 1)):
+        for k, default in (("sigma", False), ("history", 1), ("encoder", 0)):
             if d[k] == default:
                 del d[k]
         return d
@@ -454,7 +462,10 @@ class ShapeLSTM(ShapeModel):
         super().__init__(config, normalizer)
         c = self.config
         with _seeded(seed):
-            self.lstm = nn.LSTM(c.n_inputs, c.hidden_size, num_layers=c.num_layers, batch_first=True,
+            if c.encoder:
+                self.encoder = nn.Sequential(nn.Linear(c.n_inputs, c.encoder), nn.GELU(),
+                                             nn.Linear(c.encoder, c.encoder), nn.GELU())
+            self.lstm = nn.LSTM(c.encoder or c.n_inputs, c.hidden_size, num_layers=c.num_layers, batch_first=True,
                                 dropout=c.dropout if c.num_layers > 1 else 0.0)
             self.drop = nn.Dropout(c.dropout)
             self.head = nn.Linear(c.hidden_size, N_OUTPUTS)
@@ -484,6 +495,8 @@ class ShapeLSTM(ShapeModel):
         state : tuple of two (num_layers, B * U, hidden_size) tensors
         """
         x = self.features(readings, valves)
+        if self.config.encoder:
+            x = self.encoder(x)
         B, T, U, F = x.shape
         x = x.permute(0, 2, 1, 3).reshape(B * U, T, F)
         y, state = self.lstm(x, state)
@@ -511,10 +524,16 @@ class _LSTMKernel:
             self.in_mean = np.concatenate(mean).astype(np.float32)
             in_std = torch.tensor(np.concatenate(std), dtype=dt)
             order = torch.cat([torch.arange(0, 2 * H), torch.arange(3 * H, 4 * H), torch.arange(2 * H, 3 * H)])
+            self.enc = None
+            if c.encoder:  # input scale folded into the encoder's first layer
+                l1, l2 = model.encoder[0], model.encoder[2]
+                self.enc = ((l1.weight.detach().to(dt) / in_std).t().contiguous(), l1.bias.detach().to(dt).clone(),
+                            l2.weight.detach().to(dt).t().contiguous(), l2.bias.detach().to(dt).clone())
+                self.enc_buf = (torch.empty(n_units, c.encoder, dtype=dt), torch.empty(n_units, c.encoder, dtype=dt))
             self.w_ih, self.w_hh, self.bias = [], [], []
             for layer in range(c.num_layers):
                 w_ih = getattr(model.lstm, f"weight_ih_l{layer}").detach().to(dt)[order]
-                if layer == 0:
+                if layer == 0 and not c.encoder:
                     w_ih = w_ih / in_std
                 self.w_ih.append(w_ih.t().contiguous())
                 self.w_hh.append(getattr(model.lstm, f"weight_hh_l{layer}").detach().to(dt)[order].t().contiguous())
@@ -560,6 +579,13 @@ class _LSTMKernel:
         H, g, tmp = self.H, self.gates, self.tmp
         with torch.inference_mode():
             inp = self.x
+            if self.enc is not None:
+                w1, b1, w2, b2 = self.enc
+                e1, e2 = self.enc_buf
+                torch.addmm(b1, inp, w1, out=e1)
+                inp = torch.nn.functional.gelu(e1)
+                torch.addmm(b2, inp, w2, out=e2)
+                inp = torch.nn.functional.gelu(e2)
             for layer in range(self.n_layers):
                 h, c = self.h[layer], self.c[layer]
                 torch.addmm(self.bias[layer], inp, self.w_ih[layer], out=g)

@@ -128,6 +128,7 @@ def test_neighbour_valve_features():
     lambda n: ShapeLSTM(ModelConfig(hidden_size=16, num_layers=2, neighbour_valves=True, dropout=0.2), n, seed=3),
     lambda n: MLPBaseline(ModelConfig(hidden_size=16, neighbour_valves=True), n, seed=3),
     lambda n: ShapeLSTM(ModelConfig(hidden_size=16, sigma=True), n, seed=3),
+    lambda n: ShapeLSTM(ModelConfig(hidden_size=16, encoder=24, sigma=True), n, seed=3),
     lambda n: MLPBaseline(ModelConfig(hidden_size=16, history=4, sigma=True), n, seed=3),
 ])
 def test_streaming_equals_batched(make, data):

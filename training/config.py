@@ -211,6 +211,8 @@ class TrainConfig:
             bad("random_starts", "true or false", self.random_starts)
         if not isinstance(self.sigma_detach, bool):
             bad("sigma_detach", "true or false", self.sigma_detach)
+        if self.kind == "mlp" and self.model.encoder:
+            bad("model.encoder", "0 for the MLP (it is the LSTM's per-frame encoder)", self.model.encoder)
         if self.kind == "lstm" and self.model.history != 1:
             bad("model.history", "1 for the LSTM (a stack of past frames is the MLP's option)", self.model.history)
         if self.resample_sensor not in SENSOR_CHOICES:
