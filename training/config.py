@@ -114,6 +114,10 @@ class TrainConfig:
         the epoch).  Validation always uses the recorded readings.
     resample_every : int
         Epochs between two draws of ``resample_sensor``.
+    drift_start_s : float
+        With ``resample_sensor``: start each training episode's sensor drift where it would be
+        after a uniform 0-``drift_start_s`` s (``training.data.SensorResampler``): the short
+        training episodes then see the drift of a long exploration (0: off).
     train_worlds : int
         Train on the first N training episodes only (each has its own world; 0: all): the
         data-size curve of ``docs/training.md``.  Validation is unchanged.
@@ -156,6 +160,7 @@ class TrainConfig:
     reading_noise: float = 0.0
     resample_sensor: str = ""
     resample_every: int = 1
+    drift_start_s: float = 0.0
     train_worlds: int = 0
     seed: int = 0
     num_workers: int = 0
@@ -195,7 +200,7 @@ class TrainConfig:
             raise ConfigError(f"TrainConfig.burn_in ({self.burn_in}) must be smaller than window ({self.window})")
         nums = {"lr": (0.0, False), "min_lr": (0.0, True), "weight_decay": (0.0, True), "grad_clip": (0.0, True),
                 "min_delta": (0.0, True), "reading_noise": (0.0, True), "time_limit_s": (0.0, True),
-                "sigma_weight": (0.0, True)}
+                "sigma_weight": (0.0, True), "drift_start_s": (0.0, True)}
         for name, (lo, inclusive) in nums.items():
             v = getattr(self, name)
             if not _is_num(v) or (float(v) < lo if inclusive else float(v) <= lo):
@@ -217,6 +222,8 @@ class TrainConfig:
             bad("model.history", "1 for the LSTM (a stack of past frames is the MLP's option)", self.model.history)
         if self.resample_sensor not in SENSOR_CHOICES:
             bad("resample_sensor", "'' (off) or one of clean, default, harsh", self.resample_sensor)
+        if self.drift_start_s > 0 and not self.resample_sensor:
+            bad("drift_start_s", "0 unless resample_sensor is set (it shapes the re-sampled drift)", self.drift_start_s)
         if self.select not in SELECTS:
             bad("select", f"one of {', '.join(SELECTS)}", self.select)
         if self.loss not in LOSSES:

@@ -345,21 +345,29 @@ class SensorResampler:
     seed : int
     every : int
         Epochs per draw (>= 1).
+    drift_start_s : float
+        Start every episode's drift where the random walk would be after ``t0 ~ U(0, drift_start_s)``
+        s (an offset per thread ~ N(0, drift_per_minute^2 t0 / 60)), as for a window late in a long
+        exploration; 0 (default): drift starts at zero with the episode, as recorded.  Drawn from
+        ``default_rng([seed, 4, g, 1])``, so the readings without it are unchanged.
     """
 
-    def __init__(self, split: SplitData, level: str, rate: float, seed: int, every: int = 1):
+    def __init__(self, split: SplitData, level: str, rate: float, seed: int, every: int = 1,
+                 drift_start_s: float = 0.0):
         from simdata.sensors import sensor_model
 
         if split.lengths is None:
             raise ValueError("SensorResampler needs the true thread lengths (load_split(with_lengths=True))")
         self.split, self.model, self.rate = split, sensor_model(level), float(rate)
         self.seed, self.every = int(seed), max(1, int(every))
+        self.drift_start_s = float(drift_start_s)
         self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
         self._futures: dict[int, concurrent.futures.Future] = {}
         self._cache: tuple[int, np.ndarray] | None = None
 
     def _compute(self, group: int) -> np.ndarray:
         rng = np.random.default_rng([self.seed, _STREAM_SENSOR, int(group)])
+        rng_start = np.random.default_rng([self.seed, _STREAM_SENSOR, int(group), 1])
         sp, out = self.split, np.empty_like(self.split.readings)
         by_len: dict[int, list[int]] = {}
         for e, T in enumerate(sp.episode_lengths):
@@ -367,6 +375,10 @@ class SensorResampler:
         for T, eps in sorted(by_len.items()):  # episodes of equal length in one vectorised call
             lengths = np.stack([sp.lengths[sp.starts[e]:sp.starts[e + 1]] for e in eps], axis=1)  # (T, E, U, 24)
             noisy = self.model.apply(lengths, self.rate, rng).astype(np.float32)
+            if self.drift_start_s > 0.0 and self.model.drift_per_minute > 0.0:
+                t0 = rng_start.uniform(0.0, self.drift_start_s, size=(1, len(eps), 1, 1))
+                off = rng_start.standard_normal((1,) + noisy.shape[1:]) * self.model.drift_per_minute * np.sqrt(t0 / 60.0)
+                noisy = np.clip(noisy + off, self.model.range_min, self.model.range_max).astype(np.float32)
             for i, e in enumerate(eps):
                 out[sp.starts[e]:sp.starts[e + 1]] = noisy[:, i]
         return out

@@ -551,7 +551,8 @@ def _train(config: TrainConfig, run: pathlib.Path, dist: Dist, resume: bool, sto
     if config.train_worlds and config.train_worlds < train_set.n_episodes:
         log.info("using the first %d of %d training episodes (train_worlds)", config.train_worlds, train_set.n_episodes)
         train_set = train_set.subset(list(range(config.train_worlds)), "train")
-    resampler = (SensorResampler(train_set, config.resample_sensor, ds.rate_hz, config.seed, config.resample_every)
+    resampler = (SensorResampler(train_set, config.resample_sensor, ds.rate_hz, config.seed, config.resample_every,
+                                 drift_start_s=config.drift_start_s)
                  if config.resample_sensor else None)
     fingerprint = split_fingerprint(ds, "train") + "/" + split_fingerprint(ds, "val")
     window = effective_window(train_set.episode_lengths, config.window)
