@@ -435,6 +435,8 @@ def test_shipped_model_stays_on_target_through_a_bend():
     """The shipped model (trained on seed-1 data) on a fresh crawl in an unseen channel whose robot
     sits across the end of the lead-in and the bend: mean node error under the 1.3 mm target and
     p95 under 4 mm (default sensor), with a calibrated uncertainty."""
+    import recog
+
     arrays, attrs, p = _bend_crawl(seed=4242)
     assert attrs["episode"]["start_s"] >= p["lead_in"] - 0.4  # the robot (~0.45 m) reaches into the bend
     net = recog.load_default()
