@@ -205,6 +205,26 @@ def test_sensor_resampler_is_a_seeded_function_of_the_epoch(tiny):
     clean.close()
 
 
+def test_drift_start_offsets_the_resampled_drift(tiny):
+    """drift_start_s: each episode starts with a seeded drift offset (per thread, constant over the
+    episode); 0 leaves the draw unchanged; the option needs resample_sensor."""
+    train_set, _ = tdata.train_val(tiny, with_lengths=True)
+    plain = tdata.SensorResampler(train_set, "default", 25.0, seed=3)
+    late = tdata.SensorResampler(train_set, "default", 25.0, seed=3, drift_start_s=600.0)
+    try:
+        d = late.readings(0) - plain.readings(0)
+        taut = (train_set.lengths > 0.052) & (train_set.lengths < 0.125)
+        assert 1e-4 < np.abs(d[taut]).mean() < 3e-3  # ~0.5 mm/min x sqrt(t0 / 60 s)
+        e0 = slice(int(train_set.starts[0]), int(train_set.starts[1]))
+        ok = taut[e0].all(axis=0)
+        np.testing.assert_allclose(d[e0][:, ok], np.broadcast_to(d[e0][:1, ok], d[e0][:, ok].shape), atol=1e-6)
+    finally:
+        plain.close()
+        late.close()
+    with pytest.raises(ConfigError, match="drift_start_s"):
+        TrainConfig(drift_start_s=30.0)
+
+
 def test_empty_val_split_falls_back_to_held_out_episodes(tiny_noval, caplog, tmp_path):
     with caplog.at_level(logging.WARNING, logger="training.data"):
         train_set, val_set = tdata.train_val(tiny_noval)
