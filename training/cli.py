@@ -159,16 +159,18 @@ def eval_main(argv: list[str] | None = None) -> int:
         print(f"recog-eval: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     methods = [m for m in ("model", "geometric", "mlp") if m in doc]
+    name = "LSTM" if doc.get("model_kind") == "lstm" else f"model ({doc.get('model_kind')})"
+    labels = {**_LABELS, "model": name if doc.get("model_kind") == "lstm" else "model"}
     print(f"{doc['split']} split, {doc['n_frames']} frames ({doc['n_episodes']} episodes) side by side:")
     for m in methods:
         s = doc[m]
-        print(f"  {_LABELS[m]:>9}: mean {s['mean_mm']:.3f} mm, median {s['median_mm']:.3f} mm, p95 {s['p95_mm']:.3f} mm")
+        print(f"  {labels[m]:>9}: mean {s['mean_mm']:.3f} mm, median {s['median_mm']:.3f} mm, p95 {s['p95_mm']:.3f} mm")
     a = doc["all_frames"]["model"]
-    print(f"  LSTM over all {doc['n_frames_all']} frames: mean {a['mean_mm']:.3f}, median {a['median_mm']:.3f}, "
+    print(f"  {name} over all {doc['n_frames_all']} frames: mean {a['mean_mm']:.3f}, median {a['median_mm']:.3f}, "
           f"p95 {a['p95_mm']:.3f} mm")
     imp = doc["improvement"]
     if imp["overall"] is not None:
-        print(f"  LSTM vs better baseline ({imp['better_baseline']}): {100 * imp['overall']:.0f} % lower mean error"
+        print(f"  {name} vs better baseline ({imp['better_baseline']}): {100 * imp['overall']:.0f} % lower mean error"
               + (f"; with slack threads ({imp['better_baseline_with_slack']}): {100 * imp['with_slack']:.0f} %"
                  if imp["with_slack"] is not None else ""))
     if "calibration" in doc:
