@@ -1,6 +1,6 @@
 """Speed of shape recognition: training throughput, time to the accuracy target, streaming inference.
 
-    .venv/bin/python bench/recog_speed.py [--data /work/data/train_v3] [--config configs/recog_default.yaml]
+    .venv/bin/python bench/recog_speed.py [--data /work/data/rec2_v1] [--config configs/recog_default.yaml]
                                           [--run RUN] [--threads 1,2] [--steps 60] [--json OUT.json]
 
 Prints
@@ -83,7 +83,7 @@ def time_to_target(run: pathlib.Path, target_mm: float) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--data", default="/work/data/train_v3")
+    p.add_argument("--data", default="/work/data/rec2_v1")
     p.add_argument("--config", default=str(ROOT / "configs" / "recog_default.yaml"))
     p.add_argument("--run", help="finished training run (metrics.csv) for the time to the target")
     p.add_argument("--mlp", help="trained MLP (run or model directory) to time as well")
