@@ -127,6 +127,9 @@ def test_neighbour_valve_features():
     lambda n: ShapeLSTM(ModelConfig(), n, seed=3),
     lambda n: ShapeLSTM(ModelConfig(hidden_size=16, num_layers=2, neighbour_valves=True, dropout=0.2), n, seed=3),
     lambda n: MLPBaseline(ModelConfig(hidden_size=16, neighbour_valves=True), n, seed=3),
+    lambda n: ShapeLSTM(ModelConfig(hidden_size=16, sigma=True), n, seed=3),
+    lambda n: ShapeLSTM(ModelConfig(hidden_size=16, encoder=24, sigma=True), n, seed=3),
+    lambda n: MLPBaseline(ModelConfig(hidden_size=16, history=4, sigma=True), n, seed=3),
 ])
 def test_streaming_equals_batched(make, data):
     readings, valves, shapes = data
@@ -353,6 +356,26 @@ def test_prints_nothing(capsys, tmp_path, data):
     assert out.out == "" and out.err == ""
 
 
+def _bend_crawl(seed: int, duration: float = 6.0):
+    """A fresh crawl (master seed not used for the shipped data) in a seeded channel, started with
+    the robot's rear end around the end of the straight lead-in, so that it crawls in the bend."""
+    import dataclasses
+
+    from simdata import worlds as W
+    from simdata.generate import GenerateConfig, draw_episode, simulate_episode, START_MARGIN
+
+    config = GenerateConfig(episodes=1, worlds=("channel",), seed=seed, duration=duration, eval_duration=0.0)
+    spec = draw_episode(config, 0)
+    p = spec.world_params
+    length = p["lead_in"] + p["bend_radius"] * np.radians(p["angle_deg"]) + p["lead_out"]
+    hi = length - START_MARGIN
+    starts = p["lead_in"] + np.array([-0.2, -0.15, -0.25, -0.1, -0.3, -0.05, -0.35, 0.0, -0.4, 0.1, 0.2])
+    u = tuple(float(np.clip((s - W.DEFAULT_START_S) / (hi - W.DEFAULT_START_S), 0.0, 1.0)) for s in starts)
+    spec = dataclasses.replace(spec, start_u=u)
+    arrays, attrs = simulate_episode(config, spec)
+    return arrays, attrs, p
+
+
 def test_shipped_default_model_recognises_a_fresh_crawl():
     """The shipped model loads without pickle, is small, and tracks a crawl in an unseen cave."""
     import recog
@@ -365,10 +388,63 @@ def test_shipped_default_model_recognises_a_fresh_crawl():
     assert isinstance(net, ShapeLSTM)
     # A seed the training set (seed 1) did not use; 4 s of crawling into a cave with the default
     # sensor.  From the entrance: a unit jammed in a tight bend is a known hard case (docs/training.md).
-    config = GenerateConfig(episodes=1, worlds=("cave",), seed=987, duration=4.0, random_start=False)
+    config = GenerateConfig(episodes=1, worlds=("cave",), seed=987, duration=4.0, eval_duration=0.0, random_start=False)
     arrays, _ = simulate_episode(config, draw_episode(config, 0))
     pred = ShapeRecognizer(net, n_units=5).predict(arrays["thread/reading"], arrays["valves"])
     err = np.linalg.norm(pred - arrays["nodes/unit"], axis=-1)[25:]  # after a 0.5 s warm-up
     rest = np.linalg.norm(REST - arrays["nodes/unit"], axis=-1)[25:]
     assert err.mean() < 2.0e-3, err.mean()
     assert err.mean() < 0.25 * rest.mean()  # far better than guessing the rest shape
+
+
+@pytest.mark.parametrize("make", [
+    lambda n: ShapeLSTM(ModelConfig(hidden_size=16, sigma=True), n, seed=3),
+    lambda n: MLPBaseline(ModelConfig(hidden_size=16, history=3, sigma=True), n, seed=4),
+])
+def test_sigma_head_streams_saves_and_keeps_the_shapes_api(make, data, tmp_path):
+    """The uncertainty head: forward still returns (shapes, state); the std comes from the
+    explicit flag / method, equal in streaming and batched use, and survives save/load."""
+    readings, valves, shapes = data
+    model = make(Normalizer.fit(readings, valves, shapes))
+    model.set_sigma_scale(1.7)
+    with torch.no_grad():
+        model.sigma_head.bias.normal_(0.0, 0.3, generator=torch.Generator().manual_seed(0))
+    out = model(torch.as_tensor(readings[:1]), torch.as_tensor(valves[:1]))
+    assert len(out) == 2 and out[0].shape == (1, 30, 5, 12, 3)
+    s1, sig, _ = model.forward_sigma(torch.as_tensor(readings[:1]), torch.as_tensor(valves[:1]))
+    assert sig.shape == (1, 30, 5, 12) and bool((sig > 0).all())
+    torch.testing.assert_close(s1, out[0])
+    rec = ShapeRecognizer(model, n_units=5)
+    assert rec.has_sigma and rec.last_sigma is None
+    batched, bsig = rec.predict(readings[0], valves[0], return_sigma=True)
+    streamed = []
+    for k in range(30):
+        rec.step(readings[0, k], valves[0, k])
+        streamed.append(rec.last_sigma.copy())
+    np.testing.assert_allclose(np.stack(streamed), bsig, rtol=1e-4, atol=1e-9)
+    save_model(tmp_path / "m", model)
+    back, meta = load_model(tmp_path / "m")
+    assert meta["config"]["sigma"] is True and float(back.sigma_scale) == pytest.approx(1.7)
+    _, sig2, _ = back.forward_sigma(torch.as_tensor(readings[:1]), torch.as_tensor(valves[:1]))
+    torch.testing.assert_close(sig2, sig)
+    with pytest.raises(ValueError, match="uncertainty"):
+        ShapeRecognizer(ShapeLSTM(seed=0)).predict(readings[0], valves[0], return_sigma=True)
+
+
+def test_shipped_model_stays_on_target_through_a_bend():
+    """The shipped model (trained on seed-1 data) on a fresh crawl in an unseen channel whose robot
+    sits across the end of the lead-in and the bend: mean node error under the 1.3 mm target and
+    p95 under 4 mm (default sensor), with a calibrated uncertainty."""
+    import recog
+
+    arrays, attrs, p = _bend_crawl(seed=4242)
+    assert attrs["episode"]["start_s"] >= p["lead_in"] - 0.4  # the robot (~0.45 m) reaches into the bend
+    net = recog.load_default()
+    rec = ShapeRecognizer(net, n_units=5)
+    pred, sigma = rec.predict(arrays["thread/reading"], arrays["valves"], return_sigma=True)
+    err = np.linalg.norm(pred - arrays["nodes/unit"], axis=-1)[25:]
+    assert err.mean() < 1.3e-3 and np.percentile(err, 95) < 4.0e-3, (err.mean(), np.percentile(err, 95))
+    z = np.abs(pred - arrays["nodes/unit"])[25:] / sigma[25:, ..., None]
+    assert 0.5 < np.mean(z < 1) < 0.85 and np.mean(z < 2) > 0.85, (np.mean(z < 1), np.mean(z < 2))
+    mlp = recog.load_default_mlp()
+    assert isinstance(mlp, MLPBaseline)

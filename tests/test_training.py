@@ -29,9 +29,10 @@ from training.cli import train_main
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # seed 28: episodes land in train (pipe, channel), val (cave) and test (pipe); from the entrance
 # (random_start off) so that 30 steps on 1 s episodes can show learning
-TINY = dict(episodes=4, worlds=("cave", "pipe", "channel"), seed=28, duration=1.0, rate=25.0, random_start=False)
+TINY = dict(episodes=4, worlds=("cave", "pipe", "channel"), seed=28, duration=1.0, eval_duration=0.0, rate=25.0,
+            random_start=False)
 # seed 5: all three episodes in train (exercises the validation fallback)
-TINY_NOVAL = dict(episodes=3, worlds=("cave", "pipe", "channel"), seed=5, duration=1.0, rate=25.0,
+TINY_NOVAL = dict(episodes=3, worlds=("cave", "pipe", "channel"), seed=5, duration=1.0, eval_duration=0.0, rate=25.0,
                   random_start=False)
 SMALL = dict(window=10, stride=5, burn_in=2, batch_size=4, lr=1e-2, min_lr=1e-3, warmup_steps=3, eval_interval=5,
              patience=0, threads=1, model={"hidden_size": 16})
@@ -91,7 +92,7 @@ def test_config_files_round_trip(tmp_path):
 
 
 def test_shipped_configs_load():
-    for name in ("recog_default.yaml", "mlp_default.yaml"):
+    for name in ("recog_default.yaml", "mlp_default.yaml", "wmlp.yaml"):
         c = TrainConfig.from_file(ROOT / "configs" / name)
         assert c.kind in ("lstm", "mlp")
 
@@ -202,6 +203,26 @@ def test_sensor_resampler_is_a_seeded_function_of_the_epoch(tiny):
     want = SENSOR_LEVELS["clean"].apply(train_set.lengths, 25.0, None)
     np.testing.assert_allclose(clean.readings(0), want, atol=1e-7)
     clean.close()
+
+
+def test_drift_start_offsets_the_resampled_drift(tiny):
+    """drift_start_s: each episode starts with a seeded drift offset (per thread, constant over the
+    episode); 0 leaves the draw unchanged; the option needs resample_sensor."""
+    train_set, _ = tdata.train_val(tiny, with_lengths=True)
+    plain = tdata.SensorResampler(train_set, "default", 25.0, seed=3)
+    late = tdata.SensorResampler(train_set, "default", 25.0, seed=3, drift_start_s=600.0)
+    try:
+        d = late.readings(0) - plain.readings(0)
+        taut = (train_set.lengths > 0.052) & (train_set.lengths < 0.125)
+        assert 1e-4 < np.abs(d[taut]).mean() < 3e-3  # ~0.5 mm/min x sqrt(t0 / 60 s)
+        e0 = slice(int(train_set.starts[0]), int(train_set.starts[1]))
+        ok = taut[e0].all(axis=0)
+        np.testing.assert_allclose(d[e0][:, ok], np.broadcast_to(d[e0][:1, ok], d[e0][:, ok].shape), atol=1e-6)
+    finally:
+        plain.close()
+        late.close()
+    with pytest.raises(ConfigError, match="drift_start_s"):
+        TrainConfig(drift_start_s=30.0)
 
 
 def test_empty_val_split_falls_back_to_held_out_episodes(tiny_noval, caplog, tmp_path):
@@ -336,15 +357,35 @@ def test_evaluation_writes_metrics_and_plots(tiny, lstm_run, mlp_run, tmp_path):
     assert on_disk["vs_sensor"]["clean"]["geometric"]["mean_mm"] < on_disk["vs_sensor"]["harsh"]["geometric"]["mean_mm"]
 
 
-def test_evaluation_trains_a_quick_mlp_when_none_is_given(tiny, lstm_run, tmp_path, monkeypatch):
+def test_evaluation_trains_a_baseline_only_on_request_and_never_scores_it_on_its_data(tiny, lstm_run, tmp_path,
+                                                                                       monkeypatch):
     import training.evaluate as te
 
     monkeypatch.setitem(te.QUICK_MLP, "max_steps", 3)
     monkeypatch.setitem(te.QUICK_MLP, "eval_interval", 3)
-    doc = evaluate(lstm_run[0], tiny, tmp_path / "eval", geo_frames=0, levels=(), max_frames=10, progress=False)
+    doc = evaluate(lstm_run[0], tiny, tmp_path / "eval", train_baseline=True, geo_frames=0, levels=(), max_frames=10,
+                   progress=False)
     assert doc["mlp_source"].startswith("quick") and doc["n_frames_all"] == 10 and "geometric" not in doc
     model, _ = load_model(tmp_path / "eval" / "mlp_quick" / "model")
     assert isinstance(model, MLPBaseline)
+    with pytest.raises(ValueError, match="cannot be scored"):
+        evaluate(lstm_run[0], tiny, tmp_path / "eval2", split="train", train_baseline=True, geo_frames=0, levels=())
+    # by default the shipped MLP baseline (trained on the shipped LSTM's data) is the comparison
+    doc = evaluate(lstm_run[0], tiny, tmp_path / "eval3", geo_frames=0, levels=(), max_frames=10, progress=False)
+    assert doc["mlp_source"].startswith("shipped") and not (tmp_path / "eval3" / "mlp_quick").exists()
+
+
+def test_evaluation_of_an_uncertainty_model_reports_calibration_units_and_drift(tiny, tmp_path):
+    run = tmp_path / "sig"
+    train(cfg(tiny, max_steps=10, model={"hidden_size": 16, "sigma": True}), run, progress=False)
+    model, meta = load_model(run / "model")
+    assert model.config.sigma and meta["extra"]["calibration"]["sigma_scale"] > 0
+    doc = evaluate(run, tiny, tmp_path / "ev", mlp_path=run, geo_frames=10, geo_segment=5, levels=(), progress=False)
+    assert doc["subsample"]["burn_in_frames"] == -1 and doc["geometric"]["n"] == 10 * 5 * 12
+    c = doc["calibration"]["all"]
+    assert 0 <= c["coord_1sigma"] <= c["coord_2sigma"] <= 1 and c["n"] == 25 * 5 * 12
+    assert set(doc["per_unit"]) == {f"unit{k}" for k in range(5)} and len(doc["drift"]["model"]) == 4
+    assert "calibration_within_5_points" in doc["targets"]
 
 
 # ------------------------------------------------------------------------------------- CLI and DDP
@@ -389,3 +430,42 @@ def test_ddp_two_cpu_processes(tiny, tmp_path):
             torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-6)
     model, _ = load_model(run / "model")
     assert isinstance(model, ShapeLSTM)
+
+
+def test_uncertainty_covers_known_noise_at_the_nominal_rate():
+    """A model with the uncertainty head, trained with the NLL on shapes that carry a known white
+    noise (1 mm on x, y, z of every node), puts 68 % / 95 % of fresh true coordinates inside 1 / 2
+    predicted sigma; the calibration fit recovers a known scale."""
+    from recog import MLPBaseline, ModelConfig, Normalizer
+    from simdata import frames
+    from training.train import fit_sigma_scale, sigma_nll
+
+    rng = np.random.default_rng(0)
+    rest = frames.rest_shape()
+    A = rng.normal(0.0, 0.2, (24, 36))
+
+    def draw(n):
+        r = 0.06 + 0.005 * rng.standard_normal((1, n, 1, 24))
+        v = rng.random((1, n, 1, 2))
+        noise_mm = 0.5 + 1.5 * v[..., :1, None]  # heteroscedastic: 0.5-2 mm, driven by valve 1
+        s = rest + ((r - 0.06) @ A).reshape(1, n, 1, 12, 3) + 1e-3 * noise_mm * rng.standard_normal((1, n, 1, 12, 3))
+        return [torch.tensor(x, dtype=torch.float32) for x in (r, v, s)] + [noise_mm[..., 0]]
+
+    r, v, s, _ = draw(4000)
+    norm = Normalizer.fit(r[0].numpy(), v[0].numpy(), s[0].numpy())
+    torch.manual_seed(0)
+    model = MLPBaseline(ModelConfig(hidden_size=64, num_layers=1, sigma=True), norm, seed=0)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    for _ in range(400):
+        pred, sig, _ = model(r, v, with_sigma=True)
+        loss = model.normalised_mse(pred, s) + sigma_nll(model, pred, sig, s)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    r2, v2, s2, true_mm = draw(3000)
+    with torch.no_grad():
+        pred, sig, _ = model.forward_sigma(r2, v2)
+    z = ((pred - s2).abs() / sig[..., None]).numpy().ravel()
+    assert abs(np.mean(z < 1) - 0.683) < 0.05 and abs(np.mean(z < 2) - 0.954) < 0.03, (np.mean(z < 1), np.mean(z < 2))
+    assert np.corrcoef(sig.numpy().ravel(), np.broadcast_to(true_mm, sig.shape).ravel())[0, 1] > 0.8
+    assert fit_sigma_scale(np.abs(np.random.default_rng(1).standard_normal(20000)) * 3.0) == pytest.approx(3.0, rel=0.03)

@@ -98,6 +98,13 @@ class TrainConfig:
     loss : str
         ``"normalised"``: MSE of the node coordinates in units of the training-set std per
         coordinate (``model.normalised_mse``); ``"mm"``: MSE in mm^2.
+    sigma_weight : float
+        Weight of the Gaussian negative log-likelihood of the uncertainty head (``model.sigma``),
+        added to the shape loss (``training.train.sigma_nll``).  After training, the std is
+        calibrated on val by one factor (``sigma_scale``, stored in the model).
+    sigma_detach : bool
+        The NLL scores the std against the detached error (default: the shapes train on ``loss``
+        alone, so the head costs no accuracy); false lets the NLL move the shapes too.
     reading_noise : float
         Std of extra white noise added to the training readings, m (augmentation; 0: off).
     resample_sensor : str
@@ -107,6 +114,13 @@ class TrainConfig:
         the epoch).  Validation always uses the recorded readings.
     resample_every : int
         Epochs between two draws of ``resample_sensor``.
+    drift_start_s : float
+        With ``resample_sensor``: start each training episode's sensor drift where it would be
+        after a uniform 0-``drift_start_s`` s (``training.data.SensorResampler``): the short
+        training episodes then see the drift of a long exploration (0: off).
+    train_worlds : int
+        Train on the first N training episodes only (each has its own world; 0: all): the
+        data-size curve of ``docs/training.md``.  Validation is unchanged.
     seed : int
         Seeds the weights, the window order and offsets, dropout and the augmentation noise.
     num_workers : int
@@ -141,9 +155,13 @@ class TrainConfig:
     min_delta: float = 1e-3
     select: str = "mean_mm"
     loss: str = "normalised"
+    sigma_weight: float = 1.0
+    sigma_detach: bool = True
     reading_noise: float = 0.0
     resample_sensor: str = ""
     resample_every: int = 1
+    drift_start_s: float = 0.0
+    train_worlds: int = 0
     seed: int = 0
     num_workers: int = 0
     threads: int = 0
@@ -172,7 +190,7 @@ class TrainConfig:
         if not isinstance(self.model, ModelConfig):
             bad("model", "a mapping of ModelConfig fields", self.model)
         ints = {"window": 2, "stride": 1, "burn_in": 0, "batch_size": 1, "warmup_steps": 0, "max_steps": 1,
-                "max_epochs": 0, "eval_interval": 1, "patience": 0, "resample_every": 1, "seed": 0, "num_workers": 0, "threads": 0}
+                "max_epochs": 0, "eval_interval": 1, "patience": 0, "resample_every": 1, "train_worlds": 0, "seed": 0, "num_workers": 0, "threads": 0}
         for name, lo in ints.items():
             v = getattr(self, name)
             if not _is_int(v) or int(v) < lo:
@@ -181,7 +199,8 @@ class TrainConfig:
         if self.burn_in >= self.window:
             raise ConfigError(f"TrainConfig.burn_in ({self.burn_in}) must be smaller than window ({self.window})")
         nums = {"lr": (0.0, False), "min_lr": (0.0, True), "weight_decay": (0.0, True), "grad_clip": (0.0, True),
-                "min_delta": (0.0, True), "reading_noise": (0.0, True), "time_limit_s": (0.0, True)}
+                "min_delta": (0.0, True), "reading_noise": (0.0, True), "time_limit_s": (0.0, True),
+                "sigma_weight": (0.0, True), "drift_start_s": (0.0, True)}
         for name, (lo, inclusive) in nums.items():
             v = getattr(self, name)
             if not _is_num(v) or (float(v) < lo if inclusive else float(v) <= lo):
@@ -195,8 +214,16 @@ class TrainConfig:
         object.__setattr__(self, "betas", (float(b[0]), float(b[1])))
         if not isinstance(self.random_starts, bool):
             bad("random_starts", "true or false", self.random_starts)
+        if not isinstance(self.sigma_detach, bool):
+            bad("sigma_detach", "true or false", self.sigma_detach)
+        if self.kind == "mlp" and self.model.encoder:
+            bad("model.encoder", "0 for the MLP (it is the LSTM's per-frame encoder)", self.model.encoder)
+        if self.kind == "lstm" and self.model.history != 1:
+            bad("model.history", "1 for the LSTM (a stack of past frames is the MLP's option)", self.model.history)
         if self.resample_sensor not in SENSOR_CHOICES:
             bad("resample_sensor", "'' (off) or one of clean, default, harsh", self.resample_sensor)
+        if self.drift_start_s > 0 and not self.resample_sensor:
+            bad("drift_start_s", "0 unless resample_sensor is set (it shapes the re-sampled drift)", self.drift_start_s)
         if self.select not in SELECTS:
             bad("select", f"one of {', '.join(SELECTS)}", self.select)
         if self.loss not in LOSSES:
