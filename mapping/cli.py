@@ -173,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", help="comma-separated episode indices (default all)")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--mode", default="estimated", help="estimated or oracle")
-    p.add_argument("--model", help="recogniser run or model folder (default: the shipped model)")
+    p.add_argument("--model", help="recogniser run or model folder (default: the shipped MLP, recog/default_mlp)")
     p.add_argument("--odometry", default="smoother", help=EXPLORE_HELP["odometry"] + " (default smoother)")
     p.add_argument("--grip", default="learned", help=EXPLORE_HELP["grip"] + " (default learned)")
     p.add_argument("--sensors", default="all", help=EXPLORE_HELP["sensors"] + " (default all)")

@@ -60,7 +60,7 @@ class ExploreConfig:
     mode : str
         ``estimated`` or ``oracle``.
     model : str or None
-        Recogniser run/model directory (default: the shipped model).
+        Recogniser run/model directory (default: the shipped MLP recogniser, recog/default_mlp).
     period, delay : float
         Gait ΔT and Δt, s.
     rate : float
@@ -128,7 +128,7 @@ def _check_choice(name: str, value, choices) -> None:
 EXPLORE_HELP = {
     "world": "cave, pipe, channel, bend or vertical", "length": "centre-line length of the world, m",
     "travel": "stop after this much travel, m (default length - 1)", "max_time": "simulated time limit, s",
-    "mode": "estimated or oracle", "model": "recogniser run or model folder (default: the shipped model)",
+    "mode": "estimated or oracle", "model": "recogniser run or model folder (default: the shipped MLP, recog/default_mlp)",
     "period": "gait ΔT, s", "delay": "gait Δt, s", "rate": "sensor rate, Hz", "sensor": "clean, default or harsh",
     "video": "write explore.mp4", "odometry": "odometry: smoother (factor graph), or chaining: lsq, longest or nearest (mapping.odometry.ANCHORS)",
     "grip": "grip source: valves, settle (detector) or learned (the shipped learned detector)",
@@ -145,10 +145,16 @@ def _world(config: ExploreConfig):
 
 
 def load_recognizer(model: str | None):
-    """The streaming recogniser and its metadata for a run or model directory (``None``: the shipped model)."""
+    """The streaming recogniser and its metadata for a run or model directory.
+
+    ``None``: the shipped MLP (``recog.DEFAULT_MLP_DIR``), the most accurate shipped recogniser
+    (test split 1.14 mm mean against the LSTM's 1.33, ``docs/recognition.md``) and the better one
+    for odometry on the development crawls (seed-100 cave / pipe, smoother drift 12 / 8 % against
+    24 / 47 % with the LSTM).
+    """
     import recog
 
-    net, meta = recog.load_model_dir(model)
+    net, meta = recog.load_model_dir(recog.DEFAULT_MLP_DIR if model is None else model)
     return recog.ShapeRecognizer(net, n_units=5), meta
 
 
@@ -387,9 +393,9 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
                                          *((rec["imu_gyro"], rec["imu_accel"]) if imu else (None, None)))
         return learned[key]
 
-    def smoother_of(shapes, grip_name, imu, gyro=False, motion=False, map_factors=False):
+    def smoother_of(shapes, grip_name, imu, gyro=False, motion=False, map_factors=False, node_sigma=None):
         cfg = SM.SmootherConfig(use_gyro=gyro, map_factors=map_factors, pad_reach=EFFECTIVE_PAD_REACH)
-        return SM.smooth(shapes, contact[grip_name], rec["R"][0], rec["t"][0], rate,
+        return SM.smooth(shapes, contact[grip_name], rec["R"][0], rec["t"][0], rate, node_sigma=node_sigma,
                          gyro=rec["imu_gyro"] if imu else None, accel=rec["imu_accel"] if imu else None,
                          imu_model=imu_model, pads=predicted("pad", imu), motion=predicted("motion", imu) if motion else None,
                          config=cfg)
@@ -403,10 +409,16 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     if progress:
         progress("recognise", 0.0)
     t0 = time.perf_counter()
-    shapes_est = None
+    shapes_est = sigma_est = None
     if recognizer is not None:
         recognizer.reset()
-        shapes_est = np.stack([recognizer.step(rec["readings"][k], rec["valves"][k]) for k in range(T)])
+        steps, sigmas = [], []
+        for k in range(T):
+            steps.append(recognizer.step(rec["readings"][k], rec["valves"][k]))
+            sigmas.append(getattr(recognizer, "last_sigma", None))
+        shapes_est = np.stack(steps)
+        if all(s is not None for s in sigmas):  # the recogniser's per-node sigma weights the smoother's joints
+            sigma_est = np.stack(sigmas)
     timings["recognise_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -463,7 +475,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
         if kind == "chain":
             return odometry_of(which, shapes, g, imu)
         return smoother_of(shapes, g, imu, gyro=kind == "smoother_gyro", motion=kind == "smoother_motion",
-                           map_factors=kind == "smoother_map")
+                           map_factors=kind == "smoother_map", node_sigma=sigma_est if which == "estimated" else None)
 
     if progress:
         progress("odometry variants", 0.0)
