@@ -543,6 +543,7 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
     isam = gtsam.ISAM2(params)
     est = {}  # key -> Pose3 of the latest estimate (initial guesses for new keyframes)
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    all_graph, all_values = gtsam.NonlinearFactorGraph(), gtsam.Values()  # for the batch fallback
     prior = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, 1e-4), np.full(3, 1e-5)])
     for u in range(U):
         P = gtsam.Pose3(gtsam.Rot3(np.asarray(R0[u], dtype=float)), np.asarray(t0[u], dtype=float))
@@ -586,16 +587,30 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
         for (ja, ua, jb, ub, pa, qb, nb) in map_links.get(j, ()):
             graph.add(gtsam.CustomFactor(map_model, [key(ja, ua), key(jb, ub)], _map_error(pa, qb, nb)))
         if j % every == 0 or j == K - 1:
-            isam.update(graph, values)
+            all_graph.push_back(graph)
+            all_values.insert(values)
+            if isam is not None:
+                try:
+                    isam.update(graph, values)
+                except RuntimeError as exc:  # iSAM2's Cholesky met a near-singular system: solve in batch
+                    logger.warning("smoother: iSAM2 update at keyframe %d failed (%s); finishing with a batch "
+                                   "Levenberg-Marquardt solve", j, str(exc).strip().splitlines()[0])
+                    isam = None
             graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-            current = isam.calculateEstimate()
-            for u in range(U):
-                est[key(j, u)] = current.atPose3(key(j, u))
+            if isam is not None:
+                current = isam.calculateEstimate()
+                for u in range(U):
+                    est[key(j, u)] = current.atPose3(key(j, u))
             if progress:
                 progress(j / (K - 1))
-    if use_imu or motion is not None:
+    if isam is not None and (use_imu or motion is not None):
         isam.update()  # one more relinearisation pass over the whole graph
-    final = isam.calculateEstimate()
+    if isam is not None:
+        final = isam.calculateEstimate()
+    else:
+        lm = gtsam.LevenbergMarquardtParams()
+        lm.setMaxIterations(50)
+        final = gtsam.LevenbergMarquardtOptimizer(all_graph, all_values, lm).optimize()
     Rk = np.zeros((K, U, 3, 3))
     tk = np.zeros((K, U, 3))
     for j in range(K):
