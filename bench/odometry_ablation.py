@@ -34,7 +34,7 @@ def main(argv=None) -> dict:
         if (target / "metrics.json").is_file():
             m = json.loads((target / "metrics.json").read_text())
         else:
-            m = run(d / "episode", target, grip=a.grip, sensors=a.sensors)[0]
+            m = run(d / "episode", target, grip=a.grip, sensors=a.sensors, ablation="full")[0]
         rows.append({"world": m["world"], "seed": m["seed"], "metrics": {k: v for k, v in m.items() if k != "timings_s"}})
         print(f"{d.name}: F@10 {m['fscore']['10']:.3f}  drift {m['drift_pct']:.1f} %", flush=True)
     doc = {"bench": str(a.bench), "grip": a.grip, "sensors": a.sensors, **aggregate(rows)}

@@ -116,6 +116,7 @@ class BenchmarkConfig:
     odometry: str = "smoother"
     grip: str = "learned"
     sensors: str = "all"
+    ablation: str = "full"
 
     def __post_init__(self):
         ws = tuple(w.strip() for w in (self.worlds.split(",") if isinstance(self.worlds, str) else self.worlds))
@@ -131,7 +132,7 @@ class BenchmarkConfig:
     def explore_config(self, world: str, seed: int) -> ExploreConfig:
         return ExploreConfig(world=world, seed=int(seed), length=self.length, max_time=self.max_time,
                              travel=self.travel, mode=self.mode, model=self.model, video=self.video,
-                             odometry=self.odometry, grip=self.grip, sensors=self.sensors)
+                             odometry=self.odometry, grip=self.grip, sensors=self.sensors, ablation=self.ablation)
 
     def runs(self) -> list[tuple[str, int]]:
         return [(w, s) for w in self.worlds for s in self.seeds]

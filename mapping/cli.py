@@ -62,7 +62,7 @@ def _run(args) -> int:
     try:
         episodes = None if args.episodes is None else [int(k) for k in args.episodes.split(",") if k.strip()]
         results = run(args.data, args.out, episodes=episodes, mode=args.mode, model=args.model, odometry=args.odometry,
-                      grip=args.grip, sensors=args.sensors,
+                      grip=args.grip, sensors=args.sensors, ablation=args.ablation,
                       progress=None if args.no_progress else (lambda stage, x: print(f"mapping run: {stage}",
                                                                                      file=sys.stderr)))
     except (DatasetError, ExploreError, ValueError, FileNotFoundError) as exc:
@@ -177,6 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--odometry", default="smoother", help=EXPLORE_HELP["odometry"] + " (default smoother)")
     p.add_argument("--grip", default="learned", help=EXPLORE_HELP["grip"] + " (default learned)")
     p.add_argument("--sensors", default="all", help=EXPLORE_HELP["sensors"] + " (default all)")
+    p.add_argument("--ablation", default="light", help=EXPLORE_HELP["ablation"] + " (default light)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_run)
     p = sub.add_parser("benchmark", help="explorations over worlds and seeds, aggregated (mean, sd, median, worst)")

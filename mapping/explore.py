@@ -85,8 +85,10 @@ class ExploreConfig:
     odometry: str = "smoother"
     grip: str = "learned"
     sensors: str = "all"
+    ablation: str = "light"
 
     def __post_init__(self):
+        _check_choice("ablation", self.ablation, ABLATIONS)
         if self.world not in EXPLORE_WORLDS:
             raise ExploreError(f"unknown world {self.world!r}; choose from {', '.join(EXPLORE_WORLDS)}")
         if self.mode not in MODES:
@@ -117,6 +119,10 @@ class ExploreConfig:
 
 
 SENSOR_SETS = ("all", "touch")
+ABLATIONS = ("light", "full")
+"""How many odometry variants a run scores in ``metrics.json["attribution"]`` (``full``: all; ``light``:
+today's chaining and the smoother with the IMU, on true and recognised shapes; the headline is always scored)."""
+
 """The robot's sensors a run may use: ``all`` (threads, valves, IMU) or ``touch`` (threads and valves)."""
 
 
@@ -130,7 +136,8 @@ EXPLORE_HELP = {
     "travel": "stop after this much travel, m (default length - 1)", "max_time": "simulated time limit, s",
     "mode": "estimated or oracle", "model": "recogniser run or model folder (default: the shipped MLP, recog/default_mlp)",
     "period": "gait ΔT, s", "delay": "gait Δt, s", "rate": "sensor rate, Hz", "sensor": "clean, default or harsh",
-    "video": "write explore.mp4", "odometry": "odometry: smoother (factor graph), or chaining: lsq, longest or nearest (mapping.odometry.ANCHORS)",
+    "video": "write explore.mp4",
+    "ablation": "attribution rows: light (oracle, true nodes, old chaining, smoother + IMU) or full (every odometry variant)", "odometry": "odometry: smoother (factor graph), or chaining: lsq, longest or nearest (mapping.odometry.ANCHORS)",
     "grip": "grip source: valves, settle (detector) or learned (the shipped learned detector)",
     "sensors": "all (threads, valves, IMU) or touch (threads and valves)",
 }
@@ -293,12 +300,12 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
     simulate_s = time.perf_counter() - t0
     return run_episode(out / EPISODE_DIR, 0, out, mode=config.mode, recognizer=recognizer,
                        timings={"simulate_s": simulate_s}, progress=progress, odometry=config.odometry,
-                       grip_source=config.grip, sensors=config.sensors)
+                       grip_source=config.grip, sensors=config.sensors, ablation=config.ablation)
 
 
 def run(data, out, episodes=None, mode: str = "estimated", model: str | None = None,
         progress: Callable[[str, float], None] | None = None, odometry: str = "smoother", grip: str = "learned",
-        sensors: str = "all") -> list[dict]:
+        sensors: str = "all", ablation: str = "light") -> list[dict]:
     """``mapping run``: map recorded episodes of the dataset ``data`` without simulating.
 
     One episode writes its outputs into ``out``; several write ``out/episode_{k:06d}/`` each.
@@ -315,6 +322,7 @@ def run(data, out, episodes=None, mode: str = "estimated", model: str | None = N
 
     _check_choice("grip", grip, GRIPS)
     _check_choice("sensors", sensors, SENSOR_SETS)
+    _check_choice("ablation", ablation, ABLATIONS)
     ds = dataset.Dataset(data)
     indices = [e["index"] for e in ds.episodes()] if episodes is None else [int(k) for k in episodes]
     for k in indices:
@@ -331,13 +339,13 @@ def run(data, out, episodes=None, mode: str = "estimated", model: str | None = N
     for k in indices:
         target = out if len(indices) == 1 else out / f"episode_{k:06d}"
         results.append(run_episode(data, k, target, mode=mode, recognizer=recognizer, progress=progress,
-                                   odometry=odometry, grip_source=grip, sensors=sensors))
+                                   odometry=odometry, grip_source=grip, sensors=sensors, ablation=ablation))
     return results
 
 
 def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=None, timings: dict | None = None,
                 progress: Callable[[str, float], None] | None = None, odometry: str = "smoother",
-                grip_source: str = "learned", sensors: str = "all") -> dict:
+                grip_source: str = "learned", sensors: str = "all", ablation: str = "light") -> dict:
     """Recognise, dead-reckon, map and score one recorded episode; write every artefact into ``out``."""
     from mapping import contacts as C
     from mapping import evaluate as E
@@ -470,6 +478,8 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
                 "_smoother_imu": ("smoother", "learned", True), "_smoother_imu_gyro": ("smoother_gyro", "learned", True),
                 "_smoother_imu_motion": ("smoother_motion", "learned", True),
                 "_smoother_imu_map": ("smoother_map", "learned", True)}
+    if ablation == "light":
+        variants = {k: v for k, v in variants.items() if k in ("", "_smoother_imu")}
 
     def odometry_variant(which, shapes, kind, g, imu):
         if kind == "chain":
@@ -479,8 +489,9 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
 
     if progress:
         progress("odometry variants", 0.0)
-    true_variants = {**variants, "_truth_contact_imu": ("chain", "truth", True),
-                     "_smoother_truth_contact_imu": ("smoother", "truth", True)}
+    true_variants = {**variants, **({"_truth_contact_imu": ("chain", "truth", True),
+                                     "_smoother_truth_contact_imu": ("smoother", "truth", True)}
+                                    if ablation == "full" else {})}
     for n, (suffix, v) in enumerate(true_variants.items()):
         results["odometry_true_shapes" + suffix] = E.M.score_trajectory(
             traj_of(odometry_variant("true", rec["shapes_true"], *v)), traj_true)

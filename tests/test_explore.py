@@ -31,7 +31,10 @@ def test_short_exploration_writes_every_artefact(tmp_path, tiny_model):
     for key in ("accuracy_mm", "completeness_mm", "chamfer_l1_mm", "ate_mm", "drift_pct", "path_length_m", "mode"):
         assert key in m
     assert set(m["fscore"]) == {"5", "10", "20"} and m["mode"] == "estimated"
-    assert {"oracle", "true_nodes", "odometry_true_shapes", "recognition", "estimated"} <= set(m["attribution"])
+    assert {"oracle", "true_nodes", "odometry_true_shapes", "odometry_true_shapes_smoother_imu",
+            "odometry_estimated_shapes_smoother_imu", "recognition", "estimated"} <= set(m["attribution"])
+    assert "odometry_true_shapes_smoother_imu_gyro" not in m["attribution"]  # --ablation light (default)
+    assert m["odometry"] == "smoother"
     assert np.isfinite(m["attribution"]["oracle"]["chamfer_l1_mm"])
     # several runs in one comparison page
     assert mapping_main(["report", str(out), str(out), "--out", str(tmp_path)]) == 0
@@ -101,6 +104,9 @@ def test_tiny_benchmark_aggregates_and_resumes(tmp_path, tiny_model):
     assert f["n"] == 2 and set(f) == {"mean", "sd", "median", "worst", "n"}
     assert doc["worlds"]["pipe"]["drift_pct"]["worst"] >= doc["worlds"]["pipe"]["drift_pct"]["median"]
     assert any(k.startswith("attribution/") for k in doc["overall"])
+    for row in ("smoother", "smoother_imu", "smoother_imu_gyro", "smoother_imu_motion", "smoother_imu_map"):
+        for shapes in ("true", "estimated"):  # the benchmark scores the full ablation
+            assert f"attribution/odometry_{shapes}_shapes_{row}/drift_pct" in doc["overall"]
     first = (tmp_path / "b" / "benchmark.json").read_bytes()
     # "killed" after one run: its metrics and the aggregate are gone; the other run is skipped
     (tmp_path / "b" / "runs" / "pipe-1" / "metrics.json").unlink()
