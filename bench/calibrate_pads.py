@@ -21,8 +21,6 @@ import numpy as np
 
 
 def main(argv=None) -> dict:
-    import gtsam
-
     from mapping import motion as MO
     from mapping import smoother as SM
     from mapping.contact_detect import load_default_detector
@@ -44,15 +42,12 @@ def main(argv=None) -> dict:
             T, rate = len(rec["time"]), rec["rate"]
             idx = SM.keyframes(T, rate, cfg.keyframe_rate)
             p = det(rec["readings"], rec["valves"], rate)
-            S = rec["shapes_true"][idx]
-            Zp = SM.relative_poses(S[1:][:, :, SM.WAIST_NODES], S[:-1][:, :, SM.WAIST_NODES])
-            y = MO.targets(rec["R"], rec["t"], idx)
+            err = MO.pad_residuals(rec["shapes_true"], rec["R"], rec["t"], idx)  # (K-1, U, 6)
             pads = len(rec["bumper_config"].bumper_nodes)
             for j in range(len(idx) - 1):
                 pj = p[idx[j]:idx[j + 1] + 1].min(axis=0)
                 for u in np.flatnonzero(pj >= cfg.min_contact):
-                    err = gtsam.Pose3.Logmap(gtsam.Pose3(Zp[j, u]).between(gtsam.Pose3.Expmap(y[j, u])))
-                    rows.setdefault(pads, []).append((pj[u], *err))
+                    rows.setdefault(pads, []).append((pj[u], *err[j, u]))
     out = {}
     for pads, r in sorted(rows.items()):
         r = np.asarray(r)
