@@ -609,7 +609,8 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
         final = isam.calculateEstimate()
     else:
         lm = gtsam.LevenbergMarquardtParams()
-        lm.setMaxIterations(50)
+        lm.setMaxIterations(10)  # from iSAM2's estimates up to the failure: a few iterations settle it
+        lm.setRelativeErrorTol(1e-4)
         final = gtsam.LevenbergMarquardtOptimizer(all_graph, all_values, lm).optimize()
     Rk = np.zeros((K, U, 3, 3))
     tk = np.zeros((K, U, 3))
