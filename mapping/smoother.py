@@ -14,18 +14,21 @@ of information is a factor with its own uncertainty, so slip is down-weighted, n
   pad line), scaled by 1/p with the contact probability p, behind a Huber kernel;
 * **learned motion** (optional; :mod:`mapping.motion`): each unit's predicted motion over the
   interval, with its predicted sigma, Huber;
-* **gravity** (IMU): each unit's accelerometer-measured up direction, averaged over the
-  interval, must be world +z (:class:`gtsam.AttitudeFactorPose3`), Huber;
-* **gyro** (IMU): each unit's integrated gyro rotation, corrected by a per-unit **bias state**
-  (constant over ``bias_segment_s``, random walk between segments, prior from the IMU's turn-on
-  bias figure), mapped from the sensor frame into the unit frame through the IMU mount on the
-  recognised shape (:func:`simdata.frames.imu_axes`);
+* **tilt** (IMU, every 0.5 s): the IMU strut's axis, rotated into the world, has the inclination
+  to up that the accelerometer measures along the strut (1-D; the strut spins about its own axis,
+  so only spin-invariant quantities are used);
+* **gyro yaw** (IMU, option ``use_gyro``): the gyro's rate about the accelerometer's up,
+  integrated over 0.5 s, equals the unit's yaw change plus the change of a bounded spin state plus
+  ``up . bias``, with a per-unit **bias state** (constant over ``bias_segment_s``, random walk
+  between segments, prior from the IMU's turn-on bias figure);
+* **map** (option ``map_factors``, a second pass): follow-the-leader point-to-plane links
+  (:func:`associate`);
 * a weak **constant-pose** prior between consecutive keyframes of each unit keeps the graph
   well-posed while nothing grips (today's chaining also assumes zero velocity there).
 
 The graph is solved incrementally with iSAM2 as keyframes stream in (one update every
 ``update_every_s`` of data); the result is the smoothed estimate at the end.  Poses between
-keyframes are interpolated (slerp / linear).  Poses map unit frame -> world: ``x = R x_unit + t``.
+keyframes follow the shapes, placed by a fit that holds the anchored pads (:func:`_interpolate`).  Poses map unit frame -> world: ``x = R x_unit + t``.
 """
 
 from __future__ import annotations
@@ -178,17 +181,6 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return S
 
 
-def _rotvec_exp(w: np.ndarray) -> np.ndarray:
-    """Rodrigues: (..., 3) rotation vectors -> (..., 3, 3)."""
-    w = np.asarray(w, dtype=float)
-    th = np.linalg.norm(w, axis=-1)[..., None, None]
-    K = _skew(w)
-    small = th < 1e-9
-    a = np.where(small, 1.0, np.sin(th) / np.where(small, 1.0, th))
-    b = np.where(small, 0.5, (1 - np.cos(th)) / np.where(small, 1.0, th) ** 2)
-    return np.eye(3) + a * K + b * (K @ K)
-
-
 def relative_poses(shapes_child: np.ndarray, shapes_parent: np.ndarray) -> np.ndarray:
     """(..., 4, 4) rigid transforms mapping child points onto parent points (``rigid_fit``)."""
     R, t = frames.rigid_fit(shapes_child, shapes_parent)
@@ -202,20 +194,6 @@ def _imu_strut_axis(shapes: np.ndarray) -> np.ndarray:
     a, b = STRUTS[STRUT_NAMES.index(IMU_STRUT)]
     x = np.asarray(shapes, dtype=float)[..., b, :] - np.asarray(shapes, dtype=float)[..., a, :]
     return x / np.linalg.norm(x, axis=-1, keepdims=True)
-
-
-def imu_mounts(shapes: np.ndarray) -> np.ndarray:
-    """IMU sensor axes in the unit frame from shapes: ``(..., 12, 3)`` -> ``(..., 3, 3)`` (columns x, y, z)."""
-    a, b = STRUTS[STRUT_NAMES.index(IMU_STRUT)]
-    S = np.asarray(shapes, dtype=float)
-    pa, pb = S[..., a, :], S[..., b, :]
-    x = pb - pa
-    x /= np.linalg.norm(x, axis=-1, keepdims=True)
-    z = 0.5 * (pa + pb)
-    z[..., 2] = 0.0
-    z -= np.sum(z * x, axis=-1, keepdims=True) * x
-    z /= np.linalg.norm(z, axis=-1, keepdims=True)
-    return np.stack([x, np.cross(z, x), z], axis=-1)
 
 
 def _gravity_error(x_unit: np.ndarray, cos_meas: float):

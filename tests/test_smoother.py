@@ -132,7 +132,10 @@ def test_gyro_yaw_factor_follows_a_known_rotation():
     Rz = np.stack([np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]) for a in w * time])
     R = np.einsum("tij,ujk->tuik", Rz, R0)
     t = np.einsum("tij,uj->tui", Rz, t0)
-    mount = SM.imu_mounts(shapes[0])  # (U, 3, 3) sensor axes in the unit frame
+    from simdata.t6 import IMU_STRUT, STRUT_NAMES, STRUTS
+
+    a, b = STRUTS[STRUT_NAMES.index(IMU_STRUT)]
+    mount = np.stack([frames.imu_axes(s[a], s[b], np.zeros(3), np.array([0.0, 0.0, 1.0])) for s in shapes[0]])
     Rs = np.einsum("tuij,ujk->tuik", R, mount)  # sensor -> world
     gyro = np.einsum("tuji,j->tui", Rs, [0.0, 0.0, w])
     accel = np.einsum("tuji,j->tui", Rs, [0.0, 0.0, 9.80665])
