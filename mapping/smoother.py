@@ -126,6 +126,9 @@ class SmootherConfig:
     6.9-7.4 % drift either way."""
     update_every_s: float = 1.0
     """iSAM2 update period (streaming), s of data."""
+    segment_s: float = 120.0
+    """Length of one iSAM2 segment (:class:`_SegmentedISAM2`), s of data: bounds the conditioning
+    and the cost per update."""
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -139,7 +142,7 @@ class SmootherConfig:
             raise ValueError(f"SmootherConfig.kernel must be 'huber' or 'cauchy', got {self.kernel!r}")
         for name in ("keyframe_rate", "node_sigma", "pad_sigma", "free_sigma", "free_rot_sigma", "gravity_sigma",
                      "gyro_sigma", "spin_sigma", "imu_interval_s", "relinearize_threshold", "map_every_s", "map_sigma",
-                     "map_radius", "bias_segment_s", "huber_k", "update_every_s"):
+                     "map_radius", "bias_segment_s", "huber_k", "update_every_s", "segment_s"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"SmootherConfig.{name} must be > 0")
 
@@ -515,13 +518,9 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
     for link in _map or ():
         map_links.setdefault(link[0], []).append(link)
     map_model = robust(gtsam.noiseModel.Isotropic.Sigma(1, cfg.map_sigma))
-    params = gtsam.ISAM2Params()
-    params.setRelinearizeThreshold(cfg.relinearize_threshold)
-    params.relinearizeSkip = 1
-    isam = gtsam.ISAM2(params)
+    solver = _SegmentedISAM2(cfg, gtsam)
     est = {}  # key -> Pose3 of the latest estimate (initial guesses for new keyframes)
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-    all_graph, all_values = gtsam.NonlinearFactorGraph(), gtsam.Values()  # for the batch fallback
     prior = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, 1e-4), np.full(3, 1e-5)])
     for u in range(U):
         P = gtsam.Pose3(gtsam.Rot3(np.asarray(R0[u], dtype=float)), np.asarray(t0[u], dtype=float))
@@ -535,6 +534,7 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
         graph.add(gtsam.BetweenFactorPose3(key(0, k), key(0, k + 1), gtsam.Pose3(Zj[0, k]),
                                            gtsam.noiseModel.Gaussian.Information(Ij[0, k])))
     every = max(1, int(round(cfg.update_every_s * cfg.keyframe_rate)))
+    seg_kf = max(every, int(round(cfg.segment_s * cfg.keyframe_rate)))
     n_pads = 0
     for j in range(1, K):
         for u in range(U):
@@ -565,36 +565,22 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
         for (ja, ua, jb, ub, pa, qb, nb) in map_links.get(j, ()):
             graph.add(gtsam.CustomFactor(map_model, [key(ja, ua), key(jb, ub)], _map_error(pa, qb, nb)))
         if j % every == 0 or j == K - 1:
-            all_graph.push_back(graph)
-            all_values.insert(values)
-            if isam is not None:
-                try:
-                    isam.update(graph, values)
-                except RuntimeError as exc:  # iSAM2's Cholesky met a near-singular system: solve in batch
-                    logger.warning("smoother: iSAM2 update at keyframe %d failed (%s); finishing with a batch "
-                                   "Levenberg-Marquardt solve", j, str(exc).strip().splitlines()[0])
-                    isam = None
+            solver.update(graph, values, j, restart=j - solver.start >= seg_kf)
             graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-            if isam is not None:
-                current = isam.calculateEstimate()
-                for u in range(U):
-                    est[key(j, u)] = current.atPose3(key(j, u))
+            current = solver.good
+            for u in range(U):
+                est[key(j, u)] = current.atPose3(key(j, u))
             if progress:
                 progress(j / (K - 1))
-    if isam is not None and (use_imu or motion is not None):
-        isam.update()  # one more relinearisation pass over the whole graph
-    if isam is not None:
-        final = isam.calculateEstimate()
-    else:
-        lm = gtsam.LevenbergMarquardtParams()
-        lm.setMaxIterations(10)  # from iSAM2's estimates up to the failure: a few iterations settle it
-        lm.setRelativeErrorTol(1e-4)
-        final = gtsam.LevenbergMarquardtOptimizer(all_graph, all_values, lm).optimize()
+    if use_imu or motion is not None:
+        solver.isam.update()  # one more relinearisation pass over the last segment
+        solver.good = solver.isam.calculateEstimate()
+    final = solver.estimate()
     Rk = np.zeros((K, U, 3, 3))
     tk = np.zeros((K, U, 3))
     for j in range(K):
         for u in range(U):
-            P = final.atPose3(key(j, u))
+            P = final[key(j, u)]
             Rk[j, u], tk[j, u] = P.rotation().matrix(), P.translation()
     if cfg.map_factors and _map is None:
         links = associate(S, contact[idx], Rk, tk, idx, rate, cfg)
@@ -608,6 +594,108 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
     anchor[0] = -1
     return OdometryResult(R=R, t=t, nodes=frames.to_world(shapes, R, t), anchor=anchor,
                           held=(contact >= cfg.min_contact).any(axis=1))
+
+
+class _SegmentedISAM2:
+    """iSAM2 that starts a new segment every ``segment_s`` of data, or when an update fails.
+
+    A long chain of stiff pad factors (sigmas of 0.05 mm against a 10 mm constant-pose prior)
+    makes the information matrix ill-conditioned as it grows: iSAM2's Cholesky then meets an
+    "indeterminate" system (the demo cave did at 434 s), and its cost per update grows with the
+    whole history.  A new segment re-enters every variable that the pending factors share with
+    the past (the latest poses, gyro biases, spins, map-linked poses) at its current estimate, with
+    a prior of its marginal covariance: the Gaussian summary of everything before, as a fixed-lag
+    smoother's marginalisation gives (the old segment's poses are no longer refined; without loop
+    closures later data barely moves them).  A variable of an older segment, or one re-entered
+    after a failed update (whose Bayes tree is half re-eliminated), gets a fixed prior instead.
+    """
+
+    def __init__(self, cfg: SmootherConfig, gtsam):
+        self.gtsam, self.cfg = gtsam, cfg
+        self.params = gtsam.ISAM2Params()
+        self.params.setRelinearizeThreshold(cfg.relinearize_threshold)
+        self.params.relinearizeSkip = 1
+        self.isam = gtsam.ISAM2(self.params)
+        self.good = gtsam.Values()  # the estimate after the last successful update
+        self.frozen: dict = {}  # key -> value (Pose3 or array) of finished segments
+        self.start = 0  # keyframe at which the current segment began
+        self.segments = 1
+
+    def _get(self, est, k):
+        if k >= _SPIN_KEY0:
+            return est.atVector(k)
+        return est.atPoint3(k) if k >= _BIAS_KEY0 else est.atPose3(k)
+
+    def _reenter(self, g, v, k, cov=None) -> None:
+        """Add variable ``k`` to ``(g, v)`` at its latest value with a prior (covariance ``cov`` or a fixed one)."""
+        gtsam, cfg = self.gtsam, self.cfg
+        val = self._get(self.good, k) if self.good.exists(k) else self.frozen[k]
+        if k >= _SPIN_KEY0:
+            factor, sig = gtsam.PriorFactorVector, np.full(1, cfg.spin_sigma)
+        elif k >= _BIAS_KEY0:
+            factor, sig = gtsam.PriorFactorPoint3, np.full(3, 0.2 * DEG)
+        else:
+            factor, sig = gtsam.PriorFactorPose3, np.r_[np.full(3, cfg.free_rot_sigma), np.full(3, cfg.free_sigma)]
+        noise = gtsam.noiseModel.Gaussian.Covariance(cov) if cov is not None else gtsam.noiseModel.Diagonal.Sigmas(sig)
+        g.add(factor(k, val, noise))
+        v.insert(k, val)
+
+    def _missing(self, graph, values, have) -> list:
+        return sorted({k for k in graph.keyVector() if not values.exists(k) and not have.exists(k)})
+
+    def update(self, graph, values, j: int, restart: bool = False) -> None:
+        """Add the factors and new variables of keyframes up to ``j`` and re-solve."""
+        if restart:
+            self._restart(graph, values, j, "segment of %.0f s" % self.cfg.segment_s)
+            return
+        g, v = self.gtsam.NonlinearFactorGraph(), self.gtsam.Values()
+        g.push_back(graph)
+        v.insert(values)
+        for k in self._missing(graph, values, self.good):  # variables of an earlier segment
+            self._reenter(g, v, k)
+        try:
+            self.isam.update(g, v)
+        except RuntimeError as exc:
+            why = str(exc).strip().splitlines()[0]
+            logger.warning("smoother: iSAM2 update at keyframe %d failed (%s); starting a new segment", j, why)
+            self._restart(graph, values, j, why, failed=True)
+            return
+        self.good = self.isam.calculateEstimate()
+
+    def _restart(self, graph, values, j: int, why: str, failed: bool = False) -> None:
+        gtsam = self.gtsam
+        g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        g.push_back(graph)
+        v.insert(values)
+        for k in self._missing(graph, values, gtsam.Values()):
+            cov = None
+            if not failed and self.good.exists(k):
+                try:
+                    cov = self.isam.marginalCovariance(k)
+                except (RuntimeError, IndexError):
+                    pass
+            self._reenter(g, v, k, cov)
+        for k in self.good.keys():
+            self.frozen[k] = self._get(self.good, k)
+        self.isam = gtsam.ISAM2(self.params)
+        self.good = gtsam.Values()
+        self.start = j
+        self.segments += 1
+        logger.debug("smoother: new segment at keyframe %d (%s)", j, why)
+        try:
+            self.isam.update(g, v)
+        except RuntimeError as exc:
+            raise RuntimeError(f"smoother: iSAM2 failed at keyframe {j} in a fresh segment "
+                               f"({str(exc).strip().splitlines()[0]}): the factor graph is degenerate") from None
+        self.good = self.isam.calculateEstimate()
+
+    def estimate(self) -> dict:
+        """Pose key -> Pose3 over all segments (the latest segment's estimate wins)."""
+        out = {k: val for k, val in self.frozen.items() if k < _BIAS_KEY0}
+        for k in self.good.keys():
+            if k < _BIAS_KEY0:
+                out[k] = self.good.atPose3(k)
+        return out
 
 
 def keyframes(T: int, rate: float, keyframe_rate: float = 10.0) -> np.ndarray:
