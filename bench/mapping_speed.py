@@ -58,20 +58,16 @@ def main(argv=None) -> dict:
 
     recognizer, _ = X.load_recognizer(None)
 
-    def recognise():
-        recognizer.reset()
-        return np.stack([recognizer.step(rec["readings"][k], rec["valves"][k]) for k in range(T)])
-
-    shapes = timed("recognise", recognise)
+    shapes, node_sigma = timed("recognise", lambda: X.recognise(recognizer, rec["readings"], rec["valves"]))
     p = timed("contact_detector", lambda: load_default_detector()(rec["readings"], rec["valves"], rate))
     idx = SM.keyframes(T, rate)
     imu = (rec["imu_gyro"], rec["imu_accel"])
     pads = timed("pad_model", lambda: load_motion(sensors="all", target="pad").predict(rec["readings"], rec["valves"],
                                                                                        idx, *imu))
     imu_model = ImuModel(**rec["imu_model"]) if rec["imu_model"] else None
-    cfg = SM.SmootherConfig(pad_reach=X.EFFECTIVE_PAD_REACH)
+    cfg = SM.SmootherConfig(pad_reach=X.EFFECTIVE_PAD_REACH)  # the headline's: tilt, no gyro, no map factors
     odo = timed("smoother", lambda: SM.smooth(shapes, p, rec["R"][0], rec["t"][0], rate, gyro=imu[0], accel=imu[1],
-                                              imu_model=imu_model, pads=pads, config=cfg))
+                                              imu_model=imu_model, pads=pads, node_sigma=node_sigma, config=cfg))
     reach = np.minimum(C.node_reach(rec["bumper_config"]), X.EFFECTIVE_PAD_REACH)
     cloud = timed("surface", lambda: C.contacts_from_nodes(odo.nodes, p > 0.5, reach=reach, per_episode=False))
     cloud = cloud.subset(np.arange(0, len(cloud), 5))

@@ -13,6 +13,8 @@ import logging
 import sys
 from pathlib import Path
 
+from .smoother import SmootherError
+
 
 def _explore(args) -> int:
     from tqdm import tqdm
@@ -29,7 +31,7 @@ def _explore(args) -> int:
             from .explore import load_recognizer
 
             load_recognizer(config.model)  # fail on a bad or missing model before simulating
-    except (ExploreError, ValueError, FileNotFoundError) as exc:
+    except (ExploreError, SmootherError, ValueError, FileNotFoundError) as exc:
         print(f"mapping explore: error: {exc}", file=sys.stderr)
         return 2
     bar = tqdm(total=round(config.target_travel, 2), desc="explore: simulate", unit="m", disable=args.no_progress,
@@ -65,7 +67,7 @@ def _run(args) -> int:
                       grip=args.grip, sensors=args.sensors, ablation=args.ablation,
                       progress=None if args.no_progress else (lambda stage, x: print(f"mapping run: {stage}",
                                                                                      file=sys.stderr)))
-    except (DatasetError, ExploreError, ValueError, FileNotFoundError) as exc:
+    except (DatasetError, ExploreError, SmootherError, ValueError, FileNotFoundError) as exc:
         print(f"mapping run: error: {exc}", file=sys.stderr)
         return 2
     keys = ("chamfer_l1_mm", "fscore", "drift_pct")
@@ -85,14 +87,14 @@ def _benchmark(args) -> int:
 
     try:
         config = BenchmarkConfig(**values_from_args(BenchmarkConfig, args))
-    except (ExploreError, ValueError) as exc:
+    except (ExploreError, SmootherError, ValueError) as exc:
         print(f"mapping benchmark: error: {exc}", file=sys.stderr)
         return 2
     with tqdm(total=len(config.runs()), desc="benchmark", unit="run", disable=args.no_progress) as bar:
         try:
             doc = benchmark(config, args.out, workers=args.workers, backend=args.backend,
                             progress=lambda r: (bar.set_postfix_str(f"{r['world']} seed {r['seed']}"), bar.update()))
-        except (ExploreError, ValueError) as exc:
+        except (ExploreError, SmootherError, ValueError) as exc:
             print(f"mapping benchmark: error: {exc}", file=sys.stderr)
             return 2
     o = doc["overall"]

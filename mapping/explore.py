@@ -165,6 +165,32 @@ def load_recognizer(model: str | None):
     return recog.ShapeRecognizer(net, n_units=5), meta
 
 
+def recognise(recognizer, readings: np.ndarray, valves: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """Every unit's shape over a recorded episode, and its per-node sigma where the recogniser gives one.
+
+    The whole sequence in one batched call (``ShapeRecognizer.predict``, equal to streaming
+    ``step`` from a fresh state to float32 rounding; the tests check it), not one call per frame.
+
+    Parameters
+    ----------
+    recognizer : recog.ShapeRecognizer (or anything with ``step``/``reset``)
+    readings : (T, U, 24) float, m
+    valves : (T, U, 2) float
+
+    Returns
+    -------
+    shapes : (T, U, 12, 3) float, m
+    sigma : (T, U, 12) float, m, or None
+    """
+    if hasattr(recognizer, "predict") and hasattr(recognizer, "has_sigma"):
+        if recognizer.has_sigma:
+            return recognizer.predict(readings, valves, return_sigma=True)
+        return recognizer.predict(readings, valves), None
+    recognizer.reset()  # a streaming-only recogniser
+    shapes = np.stack([recognizer.step(readings[k], valves[k]) for k in range(len(readings))])
+    return shapes, None
+
+
 EPISODE_DIR = "episode"
 """Where ``explore`` saves the crawl it records, as a one-episode dataset (``mapping run`` reads it)."""
 
@@ -419,14 +445,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     t0 = time.perf_counter()
     shapes_est = sigma_est = None
     if recognizer is not None:
-        recognizer.reset()
-        steps, sigmas = [], []
-        for k in range(T):
-            steps.append(recognizer.step(rec["readings"][k], rec["valves"][k]))
-            sigmas.append(getattr(recognizer, "last_sigma", None))
-        shapes_est = np.stack(steps)
-        if all(s is not None for s in sigmas):  # the recogniser's per-node sigma weights the smoother's joints
-            sigma_est = np.stack(sigmas)
+        shapes_est, sigma_est = recognise(recognizer, rec["readings"], rec["valves"])
     timings["recognise_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

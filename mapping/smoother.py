@@ -55,6 +55,10 @@ _BIAS_KEY0 = 10**9
 _SPIN_KEY0 = 2 * 10**9
 
 
+class SmootherError(RuntimeError):
+    """The factor graph cannot be solved (degenerate even in a fresh segment)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class SmootherConfig:
     """Noise figures and schedule of :func:`smooth` (SI: m, rad, s).
@@ -93,8 +97,10 @@ class SmootherConfig:
     """Error of the IMU strut's measured inclination (cosine to up; robot accelerations, shape), 1."""
     gyro_sigma: float = 0.5 * DEG
     """Error of one gyro yaw increment beyond the spin state (strut bending, integration), rad."""
-    use_gyro: bool = True
-    """Add the gyro yaw factors (else the IMU gives tilt only)."""
+    use_gyro: bool = False
+    """Add the gyro yaw factors (else the IMU gives tilt only).  Off by default, as in the headline:
+    on the development crawls the gyro's yaw drifted (the strut's spin is not observable from the
+    shape) and did not help; see ``docs/mapping.md`` for the held-out ablation."""
     spin_sigma: float = 10.0 * DEG
     """Prior sigma of the IMU strut's spin about its axis, as seen in yaw (held by a torsional spring), rad."""
     gyro_bias_sigma: float | None = None
@@ -126,9 +132,11 @@ class SmootherConfig:
     6.9-7.4 % drift either way."""
     update_every_s: float = 1.0
     """iSAM2 update period (streaming), s of data."""
-    segment_s: float = 120.0
+    segment_s: float = 30.0
     """Length of one iSAM2 segment (:class:`_SegmentedISAM2`), s of data: bounds the conditioning
-    and the cost per update."""
+    and the cost per update.  On the development crawls (seed-100 cave / pipe, 150 s, true shapes,
+    learned pads, tilt) drift was 6.8 / 19.6 % unsegmented, 6.6 / 19.8 % at 120 s and 6.5 / 19.9 %
+    at 30 s, in 2.8 / 2.0 / 1.1 s (``bench/smoother_segments.py``)."""
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -685,7 +693,7 @@ class _SegmentedISAM2:
         try:
             self.isam.update(g, v)
         except RuntimeError as exc:
-            raise RuntimeError(f"smoother: iSAM2 failed at keyframe {j} in a fresh segment "
+            raise SmootherError(f"smoother: iSAM2 failed at keyframe {j} in a fresh segment "
                                f"({str(exc).strip().splitlines()[0]}): the factor graph is degenerate") from None
         self.good = self.isam.calculateEstimate()
 

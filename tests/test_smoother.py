@@ -86,6 +86,26 @@ def test_smoother_is_exact_on_a_synthetic_kinematic_crawl():
     assert np.abs(lost.nodes - truth).max() > 1e-3
 
 
+@pytest.mark.parametrize("segment_s", [2.0, 1.0])
+def test_segmented_smoother_stays_exact(segment_s):
+    """New iSAM2 segments re-enter the shared poses with their marginals: nothing is lost."""
+    shapes, R, t, anchors, contact = synthetic_crawl()
+    out = SM.smooth(shapes, contact, R[0], t[0], 50.0, config=_exact_config(segment_s=segment_s))
+    assert np.abs(out.nodes - frames.to_world(shapes, R, t)).max() < 1e-5
+
+
+def test_degenerate_graph_fails_in_one_line_not_a_hang():
+    """Pad factors a billion times stiffer than the constant-pose prior: iSAM2's Cholesky fails;
+    the smoother restarts once, then says so (the old batch fallback ran for minutes here)."""
+    shapes, R, t, anchors, contact = synthetic_crawl()
+    T, U = shapes.shape[:2]
+    K = len(SM.keyframes(T, 50.0))
+    pads = (np.zeros((K - 1, U, 6)), np.full((K - 1, U, 6), 1e-9))
+    cfg = SM.SmootherConfig(free_sigma=1e3, free_rot_sigma=1e3, learned_floor=1e-9, learned_rot_floor=1e-9)
+    with pytest.raises(SM.SmootherError, match="factor graph is degenerate"):
+        SM.smooth(shapes, contact, R[0], t[0], 50.0, pads=pads, config=cfg)
+
+
 def test_smoother_down_weights_a_slipping_pad():
     shapes, R, t, anchors, contact = synthetic_crawl(seed=1, n_still=3)
     T, U = shapes.shape[:2]
@@ -140,7 +160,7 @@ def test_gyro_yaw_factor_follows_a_known_rotation():
     gyro = np.einsum("tuji,j->tui", Rs, [0.0, 0.0, w])
     accel = np.einsum("tuji,j->tui", Rs, [0.0, 0.0, 9.80665])
     none = np.zeros((T, U))
-    cfg = SM.SmootherConfig()
+    cfg = SM.SmootherConfig(use_gyro=True)
 
     def yaw_error(out):  # deg, of the middle unit at the end
         return np.degrees(SM._rot_log(out.R[-1, 2] @ R[-1, 2].T)[2])
