@@ -73,8 +73,7 @@ def main(argv=None) -> dict:
     cloud = cloud.subset(np.arange(0, len(cloud), 5))
     traj_est = X._cycle_mean(odo.nodes.reshape(T, -1, 3).mean(axis=1), cycle)
     centre, _ = RC.smooth_centerline(traj_est, spacing=0.02, sigma=0.04)
-    mesh = timed("poisson", lambda: RC.poisson_surface(cloud.points, cloud.normals, depth=8, trim_quantile=0.1,
-                                                       max_distance=0.03))
+    mesh = timed("poisson", lambda: RC.poisson_surface(cloud.points, cloud.normals, **X.POISSON))
     timed("tube", lambda: RC.fit_tube(cloud.points, centre, cross_section="bins"))
     timed("score", lambda: E.evaluate_run("estimated", rec["world"], mesh, points=cloud.points, traj_est=traj_est,
                                           traj_true=traj_true, s_range=E.passed_range(rec["world"], rec["contact_points"],

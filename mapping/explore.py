@@ -455,7 +455,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
 
     def reconstruct(cloud, traj):
         centre, _ = RC.smooth_centerline(traj, spacing=0.02, sigma=0.04)
-        mesh = RC.poisson_surface(cloud.points, cloud.normals, depth=8, trim_quantile=0.1, max_distance=0.03)
+        mesh = RC.poisson_surface(cloud.points, cloud.normals, **POISSON)
         tube = RC.fit_tube(cloud.points, centre, cross_section="bins")
         return mesh, tube
 
@@ -585,6 +585,17 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
 
 
 ORACLE_VOXEL = 0.002  # m
+POISSON = {"depth": 8, "trim_quantile": 0.02, "max_distance": 0.03}
+"""Poisson reconstruction of every map (:func:`mapping.reconstruct.poisson_surface`).
+
+Set on the development crawls only (seed-100 cave / pipe, 150 s; ``bench/calibrate_surface.py``),
+never on a scored world.  Trimming the lowest 10 % of the Poisson density (the reference
+setting of ``../shared/notes/metrics.md``) cut away real wall: a gripping robot samples the wall in
+sparse bands, whose density is low.  F@10 oracle / true nodes / estimated, cave then pipe:
+trim 10 %: 0.881 / 0.909 / 0.270 and 0.835 / 0.884 / 0.246; trim 2 %: 0.951 / 0.974 / 0.321 and
+0.939 / 0.917 / 0.271; no trim: 0.956 / 0.973 / 0.329 and 0.940 / 0.913 / 0.280 (2 % kept: the
+same within noise, and it still drops the odd low-density bulge).  ``max_distance`` 30 mm bounds
+what Poisson may invent away from every wall point."""
 EFFECTIVE_PAD_REACH = 0.0248
 """Pad reach at which node-based wall points sit on MuJoCo's contacts (median signed distance 0), m.
 
