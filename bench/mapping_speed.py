@@ -65,7 +65,7 @@ def main(argv=None) -> dict:
     pads = timed("pad_model", lambda: load_motion(sensors="all", target="pad").predict(rec["readings"], rec["valves"],
                                                                                        idx, *imu))
     imu_model = ImuModel(**rec["imu_model"]) if rec["imu_model"] else None
-    cfg = SM.SmootherConfig(pad_reach=X.EFFECTIVE_PAD_REACH)  # the headline's: tilt, no gyro, no map factors
+    cfg = SM.SmootherConfig(pad_reach=X.EFFECTIVE_PAD_REACH)  # the headline's: tilt and map factors, no gyro
     odo = timed("smoother", lambda: SM.smooth(shapes, p, rec["R"][0], rec["t"][0], rate, gyro=imu[0], accel=imu[1],
                                               imu_model=imu_model, pads=pads, node_sigma=node_sigma, config=cfg))
     reach = np.minimum(C.node_reach(rec["bumper_config"]), X.EFFECTIVE_PAD_REACH)

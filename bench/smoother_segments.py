@@ -1,6 +1,6 @@
 """Drift and time of the smoother against its iSAM2 segment length, on development crawls.
 
-Runs the headline smoother (true shapes, learned contact, learned pads, IMU tilt) on recorded
+Runs the smoother (true shapes, learned contact, learned pads, IMU tilt, no map factors) on recorded
 explore episodes with ``SmootherConfig.segment_s`` unsegmented, 120, 60 and 30 s, and prints drift,
 ATE and seconds.  Use development worlds only (the seed-100 cave and pipe of ``docs/mapping.md``:
 ``mapping explore --world cave|pipe --seed 100 --max-time 150 --out DIR``), never a benchmark one:
@@ -42,7 +42,7 @@ def main(argv=None) -> None:
         for seg in SEGMENTS:
             t0 = time.perf_counter()
             odo = SM.smooth(rec["shapes_true"], contact, rec["R"][0], rec["t"][0], rate, pads=pads,
-                            config=SM.SmootherConfig(segment_s=seg), **imu)
+                            config=SM.SmootherConfig(segment_s=seg, map_factors=False), **imu)
             s = E.M.score_trajectory(traj(odo.nodes), truth)
             label = "none" if seg >= 1e9 else f"{seg:g} s"
             print(f"{data}  {T / rate:.0f} s  segment {label:>6}: drift {s['drift_pct']:6.1f} %  "

@@ -121,7 +121,8 @@ class ExploreConfig:
 SENSOR_SETS = ("all", "touch")
 ABLATIONS = ("light", "full")
 """How many odometry variants a run scores in ``metrics.json["attribution"]`` (``full``: all; ``light``:
-today's chaining and the smoother with the IMU, on true and recognised shapes; the headline is always scored)."""
+today's chaining and the smoother with the IMU, without and with map factors, on true and recognised shapes; the
+headline is always scored)."""
 
 """The robot's sensors a run may use: ``all`` (threads, valves, IMU) or ``touch`` (threads and valves)."""
 
@@ -137,7 +138,7 @@ EXPLORE_HELP = {
     "mode": "estimated or oracle", "model": "recogniser run or model folder (default: the shipped MLP, recog/default_mlp)",
     "period": "gait ΔT, s", "delay": "gait Δt, s", "rate": "sensor rate, Hz", "sensor": "clean, default or harsh",
     "video": "write explore.mp4",
-    "ablation": "attribution rows: light (oracle, true nodes, old chaining, smoother + IMU) or full (every odometry variant)", "odometry": "odometry: smoother (factor graph), or chaining: lsq, longest or nearest (mapping.odometry.ANCHORS)",
+    "ablation": "attribution rows: light (oracle, true nodes, old chaining, smoother + IMU, + map factors) or full (every odometry variant)", "odometry": "odometry: smoother (factor graph), or chaining: lsq, longest or nearest (mapping.odometry.ANCHORS)",
     "grip": "grip source: valves, settle (detector) or learned (the shipped learned detector)",
     "sensors": "all (threads, valves, IMU) or touch (threads and valves)",
 }
@@ -498,7 +499,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
                 "_smoother_imu_motion": ("smoother_motion", "learned", True),
                 "_smoother_imu_map": ("smoother_map", "learned", True)}
     if ablation == "light":
-        variants = {k: v for k, v in variants.items() if k in ("", "_smoother_imu")}
+        variants = {k: v for k, v in variants.items() if k in ("", "_smoother_imu", "_smoother_imu_map")}
 
     def odometry_variant(which, shapes, kind, g, imu):
         if kind == "chain":
@@ -522,7 +523,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
         err = np.linalg.norm(shapes_est - rec["shapes_true"], axis=-1)
         results["recognition"] = {"mean_mm": 1000 * float(err.mean()), "median_mm": 1000 * float(np.median(err)),
                                   "p95_mm": 1000 * float(np.percentile(err, 95))}
-        headline = ("smoother" if odometry == "smoother" else "chain", grip_source, sensors == "all")
+        headline = (HEADLINE_SMOOTHER if odometry == "smoother" else "chain", grip_source, sensors == "all")
         odo = None
         for n, (suffix, v) in enumerate(variants.items()):
             t_odo = time.perf_counter()
@@ -584,6 +585,12 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     return metrics
 
 
+HEADLINE_SMOOTHER = "smoother_map"
+"""The smoother variant of the headline (``--odometry smoother``): learned pad model, IMU tilt
+(with ``--sensors all``) and the follow-the-leader map factors.  Chosen on the four development
+crawls (seed-100 cave and pipe, 150 s and 250 s; ``docs/mapping.md``), mean drift true /
+recognised shapes: tilt 13.5 / 13.7 %, + gyro 19.3 / 13.2 %, + map factors 6.0 / 11.0 %, + both
+8.4 / 10.0 % (median 8.8 / 11.6 %)."""
 ORACLE_VOXEL = 0.002  # m
 POISSON = {"depth": 8, "trim_quantile": 0.02, "max_distance": 0.03}
 """Poisson reconstruction of every map (:func:`mapping.reconstruct.poisson_surface`).

@@ -109,8 +109,9 @@ class SmootherConfig:
     """Bias random walk, rad/s per sqrt(s) (default: the IMU model's)."""
     bias_segment_s: float = 10.0
     """Duration over which a gyro bias is held constant, s."""
-    map_factors: bool = False
-    """Follow-the-leader map factors (a second pass; see :func:`associate`)."""
+    map_factors: bool = True
+    """Follow-the-leader map factors (a second pass; see :func:`associate`).  On by default, as in
+    the headline (``mapping.explore.HEADLINE_SMOOTHER``)."""
     map_every_s: float = 0.5
     """Period of the map samples of each anchored unit, s."""
     map_sigma: float = 2.0e-3
@@ -570,8 +571,8 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
         for k in range(U - 1):
             graph.add(gtsam.BetweenFactorPose3(key(j, k), key(j, k + 1), gtsam.Pose3(Zj[j, k]),
                                                gtsam.noiseModel.Gaussian.Information(Ij[j, k])))
-        for (ja, ua, jb, ub, pa, qb, nb) in map_links.get(j, ()):
-            graph.add(gtsam.CustomFactor(map_model, [key(ja, ua), key(jb, ub)], _map_error(pa, qb, nb)))
+        for (ja, u_a, jb, u_b, pa, qb, nb) in map_links.get(j, ()):
+            graph.add(gtsam.CustomFactor(map_model, [key(ja, u_a), key(jb, u_b)], _map_error(pa, qb, nb)))
         if j % every == 0 or j == K - 1:
             solver.update(graph, values, j, restart=j - solver.start >= seg_kf)
             graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()

@@ -71,6 +71,7 @@ def synthetic_crawl(T: int = 400, U: int = 5, seed: int = 0, n_still: int = 1):
 def _exact_config(**kw):
     # the constant-pose prior is a weak guess; make it negligible so the synthetic truth is exact;
     # relinearise everything that moves, so the robust kernels re-weight fully
+    kw.setdefault("map_factors", False)
     return SM.SmootherConfig(free_sigma=10.0, free_rot_sigma=10.0, relinearize_threshold=1e-3, **kw)
 
 
@@ -101,7 +102,8 @@ def test_degenerate_graph_fails_in_one_line_not_a_hang():
     T, U = shapes.shape[:2]
     K = len(SM.keyframes(T, 50.0))
     pads = (np.zeros((K - 1, U, 6)), np.full((K - 1, U, 6), 1e-9))
-    cfg = SM.SmootherConfig(free_sigma=1e3, free_rot_sigma=1e3, learned_floor=1e-9, learned_rot_floor=1e-9)
+    cfg = SM.SmootherConfig(free_sigma=1e3, free_rot_sigma=1e3, learned_floor=1e-9, learned_rot_floor=1e-9,
+                            map_factors=False)
     with pytest.raises(SM.SmootherError, match="factor graph is degenerate"):
         SM.smooth(shapes, contact, R[0], t[0], 50.0, pads=pads, config=cfg)
 
@@ -160,7 +162,7 @@ def test_gyro_yaw_factor_follows_a_known_rotation():
     gyro = np.einsum("tuji,j->tui", Rs, [0.0, 0.0, w])
     accel = np.einsum("tuji,j->tui", Rs, [0.0, 0.0, 9.80665])
     none = np.zeros((T, U))
-    cfg = SM.SmootherConfig(use_gyro=True)
+    cfg = SM.SmootherConfig(use_gyro=True, map_factors=False)
 
     def yaw_error(out):  # deg, of the middle unit at the end
         return np.degrees(SM._rot_log(out.R[-1, 2] @ R[-1, 2].T)[2])
