@@ -497,6 +497,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
                 "_learned_imu": ("chain", "learned", True), "_smoother": ("smoother", "learned", False),
                 "_smoother_imu": ("smoother", "learned", True), "_smoother_imu_gyro": ("smoother_gyro", "learned", True),
                 "_smoother_imu_motion": ("smoother_motion", "learned", True),
+                "_smoother_map": ("smoother_map", "learned", False),
                 "_smoother_imu_map": ("smoother_map", "learned", True)}
     if ablation == "light":
         variants = {k: v for k, v in variants.items() if k in ("", "_smoother_imu", "_smoother_imu_map")}
