@@ -87,9 +87,9 @@ def main(argv=None) -> dict:
         cycle = max(1, int(round(5 * rec["period"] * rate)))
 
         def centroid(nodes):
-            return X._cycle_mean(nodes.reshape(T, -1, 3).mean(axis=1), cycle)
+            return X.body_path(nodes, rec["period"], rate)
 
-        def body_axis(nodes):
+        def body_axis(nodes):  # rear unit to front unit, cycle-averaged as the path is
             a = X._cycle_mean(nodes[:, -1].mean(axis=1) - nodes[:, 0].mean(axis=1), cycle)
             return a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
 

@@ -45,8 +45,7 @@ def main(argv=None) -> dict:
         X.save_episode(data, arrays, attrs, config.rate, config.sensor)
     rec = X.load_episode(data, 0)
     T, rate = len(rec["time"]), rec["rate"]
-    cycle = max(1, int(round(5 * rec["period"] * rate)))
-    traj_true = X._cycle_mean(rec["nodes"].reshape(T, -1, 3).mean(axis=1), cycle)
+    traj_true = X.body_path(rec["nodes"], rec["period"], rate)
     metres = max(X.metrics_progress(rec["world"], traj_true), 1e-6)
     t: dict = {}
 
@@ -71,7 +70,7 @@ def main(argv=None) -> dict:
     reach = np.minimum(C.node_reach(rec["bumper_config"]), X.EFFECTIVE_PAD_REACH)
     cloud = timed("surface", lambda: C.contacts_from_nodes(odo.nodes, p > 0.5, reach=reach, per_episode=False))
     cloud = cloud.subset(np.arange(0, len(cloud), 5))
-    traj_est = X._cycle_mean(odo.nodes.reshape(T, -1, 3).mean(axis=1), cycle)
+    traj_est = X.body_path(odo.nodes, rec["period"], rate)
     centre, _ = RC.smooth_centerline(traj_est, spacing=0.02, sigma=0.04)
     mesh = timed("poisson", lambda: RC.poisson_surface(cloud.points, cloud.normals, **X.POISSON))
     timed("tube", lambda: RC.fit_tube(cloud.points, centre, cross_section="bins"))

@@ -30,12 +30,7 @@ def main(argv=None) -> None:
     for data in args.data:
         rec = X.load_episode(data, 0)
         T, rate = len(rec["time"]), rec["rate"]
-        cycle = max(1, int(round(5 * rec["period"] * rate)))
-
-        def traj(nodes):
-            return X._cycle_mean(nodes.reshape(T, -1, 3).mean(axis=1), cycle)
-
-        truth = traj(rec["nodes"])
+        truth = X.body_path(rec["nodes"], rec["period"], rate)
         contact = load_default_detector()(rec["readings"], rec["valves"], rate)
         imu = dict(gyro=rec["imu_gyro"], accel=rec["imu_accel"])
         pads = pads_model.predict(rec["readings"], rec["valves"], SM.keyframes(T, rate), **imu)
@@ -43,7 +38,7 @@ def main(argv=None) -> None:
             t0 = time.perf_counter()
             odo = SM.smooth(rec["shapes_true"], contact, rec["R"][0], rec["t"][0], rate, pads=pads,
                             config=SM.SmootherConfig(segment_s=seg, map_factors=False), **imu)
-            s = E.M.score_trajectory(traj(odo.nodes), truth)
+            s = E.M.score_trajectory(X.body_path(odo.nodes, rec["period"], rate), truth)
             label = "none" if seg >= 1e9 else f"{seg:g} s"
             print(f"{data}  {T / rate:.0f} s  segment {label:>6}: drift {s['drift_pct']:6.1f} %  "
                   f"ATE {1000 * s['ate']:6.1f} mm  {time.perf_counter() - t0:5.1f} s", flush=True)

@@ -395,8 +395,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     rate, period = rec["rate"], rec["period"]
     T = len(rec["time"])
     imu_model = ImuModel(**rec["imu_model"]) if rec["imu_model"] else None
-    cycle = max(1, int(round(5 * period * rate)))
-    traj_true = _cycle_mean(rec["nodes"].reshape(T, -1, 3).mean(axis=1), cycle)
+    traj_true = body_path(rec["nodes"], period, rate)
     from mapping.contact_detect import SettleDetector, load_default_detector, score as score_detection
 
     contact = {"valves": O.grip_from_valves(rec["valves"]).astype(float),
@@ -436,7 +435,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
                          config=cfg)
 
     def traj_of(odo):
-        return _cycle_mean(odo.nodes.reshape(T, -1, 3).mean(axis=1), cycle)
+        return body_path(odo.nodes, period, rate)
 
     # the pad's effective reach along the unit's radial direction (calibrated: EFFECTIVE_PAD_REACH)
     reach = np.minimum(C.node_reach(rec["bumper_config"]), EFFECTIVE_PAD_REACH)
@@ -627,6 +626,24 @@ def _voxel_subsample(points: np.ndarray, voxel: float) -> np.ndarray:
     key = np.floor(points / voxel).astype(np.int64)
     _, first = np.unique(key, axis=0, return_index=True)
     return np.sort(first)
+
+
+def body_path(nodes: np.ndarray, period: float, rate: float) -> np.ndarray:
+    """The body's path as drift and ATE score it: the node centroid averaged over one gait cycle.
+
+    Parameters
+    ----------
+    nodes : (T, U, 12, 3) float
+        World nodes (true or estimated), m.
+    period, rate : float
+        Gait ΔT (s; a cycle is five of them) and frame rate (Hz).
+
+    Returns
+    -------
+    (T, 3) float
+    """
+    nodes = np.asarray(nodes, dtype=float)
+    return _cycle_mean(nodes.reshape(len(nodes), -1, 3).mean(axis=1), max(1, int(round(5 * period * rate))))
 
 
 def _cycle_mean(traj: np.ndarray, n: int) -> np.ndarray:
