@@ -136,7 +136,7 @@ class SmootherConfig:
     segment_s: float = 30.0
     """Length of one iSAM2 segment (:class:`_SegmentedISAM2`), s of data: bounds the conditioning
     and the cost per update.  On the development crawls (seed-100 cave / pipe, 150 s, true shapes,
-    learned pads, tilt) drift was 6.8 / 19.6 % unsegmented, 6.6 / 19.8 % at 120 s and 6.5 / 19.9 %
+    first learned pad model, tilt) drift was 6.8 / 19.6 % unsegmented, 6.6 / 19.8 % at 120 s and 6.5 / 19.9 %
     at 30 s, in 2.8 / 2.0 / 1.1 s (``bench/smoother_segments.py``)."""
 
     def __post_init__(self):
