@@ -27,7 +27,8 @@ of information is a factor with its own uncertainty, so slip is down-weighted, n
   well-posed while nothing grips (today's chaining also assumes zero velocity there).
 
 The graph is solved incrementally with iSAM2 as keyframes stream in (one update every
-``update_every_s`` of data); the result is the smoothed estimate at the end.  Poses between
+``update_every_s`` of data), in segments of ``segment_s`` that hand their shared variables on with
+their marginal covariance (:class:`_SegmentedISAM2`); the result is the smoothed estimate at the end.  Poses between
 keyframes follow the shapes, placed by a fit that holds the anchored pads (:func:`_interpolate`).  Poses map unit frame -> world: ``x = R x_unit + t``.
 """
 
@@ -582,8 +583,7 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
             if progress:
                 progress(j / (K - 1))
     if use_imu or motion is not None:
-        solver.isam.update()  # one more relinearisation pass over the last segment
-        solver.good = solver.isam.calculateEstimate()
+        solver.refine()  # one more relinearisation pass over the last segment
     final = solver.estimate()
     Rk = np.zeros((K, U, 3, 3))
     tk = np.zeros((K, U, 3))
@@ -697,6 +697,15 @@ class _SegmentedISAM2:
             raise SmootherError(f"smoother: iSAM2 failed at keyframe {j} in a fresh segment "
                                f"({str(exc).strip().splitlines()[0]}): the factor graph is degenerate") from None
         self.good = self.isam.calculateEstimate()
+
+    def refine(self) -> None:
+        """One more relinearisation pass over the current segment (kept only if it succeeds)."""
+        try:
+            self.isam.update()
+            self.good = self.isam.calculateEstimate()
+        except RuntimeError as exc:
+            logger.warning("smoother: final relinearisation failed (%s); keeping the last estimate",
+                           str(exc).strip().splitlines()[0])
 
     def estimate(self) -> dict:
         """Pose key -> Pose3 over all segments (the latest segment's estimate wins)."""
