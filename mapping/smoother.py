@@ -75,6 +75,13 @@ class SmootherConfig:
     """Per-node sigma of a recognised shape where the recogniser gives none, m (the shipped LSTM's
     mean node error is 1.6-1.7 mm on the development crawls, with heavier tails; 1.0 mm gave 25.5 /
     13.5 % drift there, 2.5 mm 17.7 / 13.9 %)."""
+    recognizer_sigma_scale: float = 4.0
+    """Factor on the recogniser's own per-node sigma (``node_sigma`` of :func:`smooth`).  Its sigma is
+    calibrated per frame on 60 s test episodes, but a unit's recognition error persists over many
+    keyframes (a wedged or late-episode shape stays wrong for seconds), so independent joint factors
+    at 10 Hz would count the same error many times.  Chosen on the four development crawls
+    (seed-100 cave and pipe, 150 s and 250 s; recognised shapes, headline smoother): mean drift
+    11.0 / 9.4 / 6.3 / 8.6 / 15.9 % at x1 / 2 / 4 / 8 / 16."""
     pad_sigma: float = 1.0e-3
     """Pad-node motion allowed per keyframe interval while anchored, m."""
     pad_rot_sigma: float = 1.0 * DEG
@@ -152,7 +159,7 @@ class SmootherConfig:
             raise ValueError(f"SmootherConfig.kernel must be 'huber' or 'cauchy', got {self.kernel!r}")
         for name in ("keyframe_rate", "node_sigma", "pad_sigma", "free_sigma", "free_rot_sigma", "gravity_sigma",
                      "gyro_sigma", "spin_sigma", "imu_interval_s", "relinearize_threshold", "map_every_s", "map_sigma",
-                     "map_radius", "bias_segment_s", "huber_k", "update_every_s", "segment_s"):
+                     "map_radius", "bias_segment_s", "huber_k", "update_every_s", "segment_s", "recognizer_sigma_scale"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"SmootherConfig.{name} must be > 0")
 
@@ -438,7 +445,8 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
         mu, msig = (np.asarray(m, dtype=float) for m in motion)
         if mu.shape != (K - 1, U, 6) or msig.shape != (K - 1, U, 6):
             raise ValueError(f"motion must be two ({K - 1}, {U}, 6) arrays, got {mu.shape} and {msig.shape}")
-    sig = np.full((T, U, 12), cfg.node_sigma) if node_sigma is None else np.asarray(node_sigma, dtype=float)
+    sig = (np.full((T, U, 12), cfg.node_sigma) if node_sigma is None
+           else cfg.recognizer_sigma_scale * np.asarray(node_sigma, dtype=float))
     S = shapes[idx]  # (K, U, 12, 3)
 
     def key(j, u):
