@@ -102,7 +102,7 @@ def main(argv=None) -> dict:
             for map_factors in (False, True):
                 cfg = SM.SmootherConfig(pad_reach=X.EFFECTIVE_PAD_REACH, map_factors=map_factors)
                 odo = SM.smooth(shapes, contact, rec["R"][0], rec["t"][0], rate, pads=pads, node_sigma=sigma,
-                                config=cfg, imu_model=None, **imu)
+                                config=cfg, **imu)
                 w = window_rates(rec["world"], centroid(odo.nodes), truth, body_axis(odo.nodes), axis_true, rate,
                                  args.window, args.bend)
                 rows.setdefault((shapes_name, map_factors), []).extend(w)

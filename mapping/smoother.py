@@ -665,11 +665,14 @@ class _SegmentedISAM2:
         if restart:
             self._restart(graph, values, j, "segment of %.0f s" % self.cfg.segment_s)
             return
-        g, v = self.gtsam.NonlinearFactorGraph(), self.gtsam.Values()
-        g.push_back(graph)
-        v.insert(values)
-        for k in self._missing(graph, values, self.good):  # variables of an earlier segment
-            self._reenter(g, v, k)
+        g, v = graph, values
+        missing = self._missing(graph, values, self.good)  # variables of an earlier segment (map links)
+        if missing:
+            g, v = self.gtsam.NonlinearFactorGraph(), self.gtsam.Values()
+            g.push_back(graph)
+            v.insert(values)
+            for k in missing:
+                self._reenter(g, v, k)
         try:
             self.isam.update(g, v)
         except RuntimeError as exc:
