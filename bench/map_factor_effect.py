@@ -71,14 +71,14 @@ def main(argv=None) -> dict:
     from mapping import explore as X
     from mapping import smoother as SM
     from mapping.contact_detect import load_default_detector
-    from mapping.motion import load_motion
+    from mapping.motion import predict_pads
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data", nargs="+", type=Path, help="recorded episode datasets")
     ap.add_argument("--bend", type=float, default=1.0, help="curvature above which a window is a bend, 1/m")
     ap.add_argument("--window", type=float, default=5.0, help="window length, s")
     args = ap.parse_args(argv)
-    pads_model = load_motion(sensors="all", target="pad")
+    models: dict = {}
     recognizer, _ = X.load_recognizer(None)
     rows: dict = {}
     for data in args.data:
@@ -96,12 +96,13 @@ def main(argv=None) -> dict:
         truth, axis_true = centroid(rec["nodes"]), body_axis(rec["nodes"])
         contact = load_default_detector()(rec["readings"], rec["valves"], rate)
         imu = dict(gyro=rec["imu_gyro"], accel=rec["imu_accel"])
-        pads = pads_model.predict(rec["readings"], rec["valves"], SM.keyframes(T, rate), **imu)
+        pads = {s: predict_pads(rec["readings"], rec["valves"], SM.keyframes(T, rate), **imu, shapes=s, models=models)
+                for s in ("true", "recognised")}
         est_shapes, est_sigma = X.recognise(recognizer, rec["readings"], rec["valves"])
         for shapes_name, shapes, sigma in (("true", rec["shapes_true"], None), ("recognised", est_shapes, est_sigma)):
             for map_factors in (False, True):
                 cfg = SM.SmootherConfig(pad_reach=X.EFFECTIVE_PAD_REACH, map_factors=map_factors)
-                odo = SM.smooth(shapes, contact, rec["R"][0], rec["t"][0], rate, pads=pads, node_sigma=sigma,
+                odo = SM.smooth(shapes, contact, rec["R"][0], rec["t"][0], rate, pads=pads[shapes_name], node_sigma=sigma,
                                 config=cfg, **imu)
                 w = window_rates(rec["world"], centroid(odo.nodes), truth, body_axis(odo.nodes), axis_true, rate,
                                  args.window, args.bend)

@@ -28,7 +28,7 @@ def main(argv=None) -> dict:
     from mapping import reconstruct as RC
     from mapping import smoother as SM
     from mapping.contact_detect import load_default_detector
-    from mapping.motion import load_motion
+    from mapping.motion import predict_pads
     from simdata.sensors import ImuModel
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -61,8 +61,7 @@ def main(argv=None) -> dict:
     p = timed("contact_detector", lambda: load_default_detector()(rec["readings"], rec["valves"], rate))
     idx = SM.keyframes(T, rate)
     imu = (rec["imu_gyro"], rec["imu_accel"])
-    pads = timed("pad_model", lambda: load_motion(sensors="all", target="pad").predict(rec["readings"], rec["valves"],
-                                                                                       idx, *imu))
+    pads = timed("pad_model", lambda: predict_pads(rec["readings"], rec["valves"], idx, *imu, shapes="recognised"))
     imu_model = ImuModel(**rec["imu_model"]) if rec["imu_model"] else None
     cfg = SM.SmootherConfig(pad_reach=X.EFFECTIVE_PAD_REACH)  # the headline's: tilt and map factors, no gyro
     odo = timed("smoother", lambda: SM.smooth(shapes, p, rec["R"][0], rec["t"][0], rate, gyro=imu[0], accel=imu[1],

@@ -131,7 +131,7 @@ def _motion_train(args) -> int:
 
     try:
         r = train_motion(args.data, args.out, sensors=args.sensors, target=args.target, epochs=args.epochs,
-                         seed=args.seed, progress=show)
+                         seed=args.seed, shapes=args.shapes, progress=show)
     except (DatasetError, ValueError, FileNotFoundError) as exc:
         print(f"mapping motion-train: error: {exc}", file=sys.stderr)
         return 2
@@ -204,6 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--target", choices=("pad", "motion"), default="pad",
                    help="pad: an anchored unit's slip beyond its pad fit; motion: every unit's motion (default pad)")
     p.add_argument("--sensors", choices=("all", "touch"), default="all", help="with the IMU or without (default all)")
+    p.add_argument("--shapes", choices=("true", "recognised"), default="true",
+                   help="pad fit from the true shapes or the shipped recogniser's (the headline's; default true)")
     p.add_argument("--epochs", type=int, default=25)
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_motion_train)

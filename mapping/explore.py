@@ -416,23 +416,31 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
             up = ups[which]
         return O.run_odometry(shapes, grips[grip_name], rec["R"][0], rec["t"][0], anchor=anchor, up=up)
 
-    def predicted(target, imu):
-        from mapping.motion import load_motion
+    models: dict = {}
 
-        key = (target, imu)
+    def predicted(target, imu, shapes="true"):
+        from mapping import motion as MO
+
+        key = (target, imu, shapes)
         if key not in learned:
-            model = load_motion(sensors="all" if imu else "touch", target=target)
             idx = SM.keyframes(T, rate, SM.SmootherConfig().keyframe_rate)
-            learned[key] = model.predict(rec["readings"], rec["valves"], idx,
-                                         *((rec["imu_gyro"], rec["imu_accel"]) if imu else (None, None)))
+            sig = (rec["imu_gyro"], rec["imu_accel"]) if imu else (None, None)
+            sensors_ = "all" if imu else "touch"
+            if target == "pad":  # the pad factor's sigma depends on where the shapes come from
+                learned[key] = MO.predict_pads(rec["readings"], rec["valves"], idx, *sig, sensors=sensors_,
+                                               shapes=shapes, models=models)
+            else:
+                learned[key] = MO.load_motion(sensors=sensors_, target=target).predict(rec["readings"], rec["valves"],
+                                                                                       idx, *sig)
         return learned[key]
 
-    def smoother_of(shapes, grip_name, imu, gyro=False, motion=False, map_factors=False, node_sigma=None):
+    def smoother_of(shapes, grip_name, imu, gyro=False, motion=False, map_factors=False, node_sigma=None,
+                    which="true"):
         cfg = SM.SmootherConfig(use_gyro=gyro, map_factors=map_factors, pad_reach=EFFECTIVE_PAD_REACH)
         return SM.smooth(shapes, contact[grip_name], rec["R"][0], rec["t"][0], rate, node_sigma=node_sigma,
                          gyro=rec["imu_gyro"] if imu else None, accel=rec["imu_accel"] if imu else None,
-                         imu_model=imu_model, pads=predicted("pad", imu), motion=predicted("motion", imu) if motion else None,
-                         config=cfg)
+                         imu_model=imu_model, pads=predicted("pad", imu, "recognised" if which == "estimated" else "true"),
+                         motion=predicted("motion", imu) if motion else None, config=cfg)
 
     def traj_of(odo):
         return body_path(odo.nodes, period, rate)
@@ -505,7 +513,8 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
         if kind == "chain":
             return odometry_of(which, shapes, g, imu)
         return smoother_of(shapes, g, imu, gyro=kind == "smoother_gyro", motion=kind == "smoother_motion",
-                           map_factors=kind == "smoother_map", node_sigma=sigma_est if which == "estimated" else None)
+                           map_factors=kind == "smoother_map", node_sigma=sigma_est if which == "estimated" else None,
+                           which=which)
 
     if progress:
         progress("odometry variants", 0.0)

@@ -31,7 +31,13 @@ WINDOW = 10
 ROT_SCALE = np.pi / 180.0  # targets in degrees and millimetres inside the network
 TRANS_SCALE = 1e-3
 MODEL_ROOT = Path(__file__).with_name("motion_models")
-"""Shipped models: ``MODEL_ROOT / f"{target}_{sensors}"`` (e.g. ``pad_all``, ``motion_touch``)."""
+"""Shipped models: ``MODEL_ROOT / model_name(...)`` (e.g. ``pad_all``, ``pad_all_recognised``, ``motion_touch``)."""
+SHAPES = ("true", "recognised")
+
+
+def model_name(target: str, sensors: str, shapes: str = "true") -> str:
+    """Folder name of a shipped model: ``f"{target}_{sensors}"``, ``_recognised`` appended for recognised shapes."""
+    return f"{target}_{sensors}" + ("_recognised" if shapes == "recognised" else "")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,6 +48,10 @@ class MotionConfig:
     target: str = "motion"
     """``motion``: the unit's motion over the interval; ``pad``: an anchored unit's motion beyond
     "its pad nodes stay put" (the slip and roll of a gripping unit), learned on anchored intervals."""
+    shapes: str = "true"
+    """Shapes the pad fit is computed from in training, and must be at use: ``true`` (the
+    simulator's) or ``recognised`` (the shipped recogniser's, :func:`mapping.explore.load_recognizer`),
+    so the model also learns what the recognition error does to the fit."""
     hidden: int = 128
     n_units: int = 5
     every: int = 5
@@ -52,6 +62,8 @@ class MotionConfig:
             raise ValueError(f"sensors must be 'all' or 'touch', got {self.sensors!r}")
         if self.target not in ("motion", "pad"):
             raise ValueError(f"target must be 'motion' or 'pad', got {self.target!r}")
+        if self.shapes not in SHAPES:
+            raise ValueError(f"shapes must be one of {SHAPES}, got {self.shapes!r}")
         if self.hidden < 1 or self.every < 1 or self.n_units < 2:
             raise ValueError("hidden, every must be >= 1 and n_units >= 2")
 
@@ -180,8 +192,8 @@ class MotionModel:
         return d
 
 
-def load_motion(directory=None, sensors: str = "all", target: str = "motion") -> MotionModel:
-    """Load a motion model folder (default: the shipped one for ``target`` and ``sensors``).
+def load_motion(directory=None, sensors: str = "all", target: str = "motion", shapes: str = "true") -> MotionModel:
+    """Load a motion model folder (default: the shipped one for ``target``, ``sensors`` and ``shapes``).
 
     Safetensors (no pickle), checked against the sha256 in ``config.json``; ``ValueError`` with
     one line naming the file if it is unusable, ``FileNotFoundError`` if it is missing.
@@ -190,7 +202,7 @@ def load_motion(directory=None, sensors: str = "all", target: str = "motion") ->
 
     from simdata.io import read_json, read_verified
 
-    d = Path(directory) if directory is not None else MODEL_ROOT / f"{target}_{sensors}"
+    d = Path(directory) if directory is not None else MODEL_ROOT / model_name(target, sensors, shapes)
     cfg_path, w_path = d / "config.json", d / "model.safetensors"
     if not cfg_path.is_file() or not w_path.is_file():
         raise FileNotFoundError(f"{d}: not a motion model folder (needs config.json and model.safetensors)")
@@ -209,6 +221,49 @@ def load_motion(directory=None, sensors: str = "all", target: str = "motion") ->
         return MotionModel(config, state, t["norm.mean"], t["norm.std"])
     except Exception as exc:  # safetensors raises its own error types for a malformed blob
         raise ValueError(f"{w_path}: weights do not match {cfg_path} ({type(exc).__name__}: {exc})") from None
+
+
+def predict_pads(readings, valves, idx, gyro=None, accel=None, sensors: str = "all", shapes: str = "true",
+                 models: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The shipped pad model's prediction for pad fits made from ``shapes`` (``true`` or ``recognised``).
+
+    True shapes: the ``pad_{sensors}`` model's mean and sigma.  Recognised shapes: the same
+    mean, with the sigma of ``pad_{sensors}_recognised``, a model trained on the shipped
+    recogniser's pad fits (``mapping motion-train --shapes recognised``).  Its sigma knows
+    when a recognised fit is unreliable (1.1-1.4x the true-shape sigma at the median, 3-10x at
+    the 90th percentile on the development crawls); its own mean is not used: the smoother on
+    recognised shapes drifted 13.3 % with it against 6.3 % with the true-shape mean (seed-100
+    development crawls, mean of four), and the mix gave 5.2 % (``docs/mapping.md``).
+
+    Parameters
+    ----------
+    readings : (T, U, 24) float
+    valves : (T, U, 2) float
+    idx : (K,) int
+        Keyframe frame indices.
+    gyro, accel : (T, U, 3) float, optional
+        Used when ``sensors="all"``.
+    models : dict, optional
+        Cache of loaded models keyed by folder name (filled on first use).
+
+    Returns
+    -------
+    mean, sigma : (K - 1, U, 6) float
+    """
+    if shapes not in SHAPES:
+        raise ValueError(f"shapes must be one of {SHAPES}, got {shapes!r}")
+    models = {} if models is None else models
+    imu = (gyro, accel) if sensors == "all" else (None, None)
+
+    def get(name):
+        if name not in models:
+            models[name] = load_motion(MODEL_ROOT / name)
+        return models[name]
+
+    mu, sigma = get(model_name("pad", sensors)).predict(readings, valves, idx, *imu)
+    if shapes == "recognised":
+        sigma = get(model_name("pad", sensors, "recognised")).predict(readings, valves, idx, *imu)[1]
+    return mu, sigma
 
 
 def pad_residuals(shapes: np.ndarray, R: np.ndarray, t: np.ndarray, idx: np.ndarray) -> np.ndarray:
@@ -233,12 +288,14 @@ PAD_OUTLIER = (np.radians(5.0), 5e-3)
 """Anchored intervals moving beyond this (rad, m) beyond their pad fit (a unit snapping round) are not trained on."""
 
 
-def episode_samples(rec: dict, config: MotionConfig, contact: np.ndarray | None = None
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def episode_samples(rec: dict, config: MotionConfig, contact: np.ndarray | None = None,
+                    shapes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(inputs (n, n_inputs), targets (n, 6) scaled to deg / mm) of one loaded episode.
 
     ``target="motion"``: every unit and interval; ``target="pad"``: only intervals in which
-    ``contact`` ((T, U) probability) stays >= :data:`PAD_MIN_CONTACT`, outliers dropped.
+    ``contact`` ((T, U) probability) stays >= :data:`PAD_MIN_CONTACT`, outliers dropped, the
+    pad fit taken from ``shapes`` ((T, U, 12, 3), m; needed when ``config.shapes`` is
+    ``recognised``) or else the true shapes.
     """
     from .smoother import keyframes
 
@@ -250,7 +307,9 @@ def episode_samples(rec: dict, config: MotionConfig, contact: np.ndarray | None 
     if config.target == "motion":
         y = targets(rec["R"], rec["t"], idx)
         return x.reshape(-1, x.shape[-1]), (y / scale).reshape(-1, 6).astype(np.float32)
-    y = pad_residuals(rec["shapes_true"], rec["R"], rec["t"], idx)
+    if config.shapes == "recognised" and shapes is None:
+        raise ValueError("a pad model on recognised shapes needs the recognised shapes")
+    y = pad_residuals(rec["shapes_true"] if config.shapes == "true" else shapes, rec["R"], rec["t"], idx)
     p = np.stack([contact[idx[j]:idx[j + 1] + 1].min(axis=0) for j in range(len(idx) - 1)])
     keep = (p >= PAD_MIN_CONTACT) & (np.abs(y[..., :3]).max(axis=-1) < PAD_OUTLIER[0]) & (
         np.abs(y[..., 3:]).max(axis=-1) < PAD_OUTLIER[1])
@@ -258,8 +317,12 @@ def episode_samples(rec: dict, config: MotionConfig, contact: np.ndarray | None 
 
 
 def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 0, hidden: int = 128,
-                 target: str = "motion", progress=None) -> dict:
+                 target: str = "motion", shapes: str = "true", progress=None) -> dict:
     """Train a motion model on dataset episodes of the train split; validate on the val split.
+
+    ``shapes="recognised"`` (pad target): the pad fit of each training interval comes from the
+    shipped recogniser's shapes, as it will in the headline, so the model learns the motion
+    beyond *that* fit, and its sigma covers the recognition error too.
 
     Parameters
     ----------
@@ -279,8 +342,12 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
 
     from .explore import load_episode
 
-    config = MotionConfig(sensors=sensors, hidden=hidden, target=target)
-    detector = None
+    config = MotionConfig(sensors=sensors, hidden=hidden, target=target, shapes=shapes)
+    detector = recognizer = None
+    if shapes == "recognised":
+        from .explore import load_recognizer
+
+        recognizer, _ = load_recognizer(None)
     if target == "pad":
         from .contact_detect import load_default_detector
 
@@ -294,7 +361,12 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
                 continue
             rec = load_episode(d, e["index"])
             contact = None if detector is None else detector(rec["readings"], rec["valves"], rec["rate"])
-            x, y = episode_samples(rec, config, contact)
+            est = None
+            if recognizer is not None:
+                from .explore import recognise
+
+                est = recognise(recognizer, rec["readings"], rec["valves"])[0]
+            x, y = episode_samples(rec, config, contact, est)
             splits[split][0].append(x)
             splits[split][1].append(y)
     if not splits["train"][0] or not splits["val"][0]:
@@ -336,7 +408,7 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
         z = np.abs(err) / logs.exp().numpy()
     rmse = np.sqrt((err**2).mean(0))
     zero_rmse = np.sqrt((yva.numpy() ** 2).mean(0))
-    report = {"sensors": sensors, "target": target, "epochs": epochs, "seed": seed, "n_train": int(len(xtr)), "n_val": int(len(xva)),
+    report = {"sensors": sensors, "target": target, "shapes": shapes, "epochs": epochs, "seed": seed, "n_train": int(len(xtr)), "n_val": int(len(xva)),
               "val_nll": history[-1], "val_rmse_deg_mm": rmse.tolist(), "zero_motion_rmse_deg_mm": zero_rmse.tolist(),
               "within_1_sigma": float((z < 1).mean()), "within_2_sigma": float((z < 2).mean()), "history": history}
     from simdata.io import write_json_atomic

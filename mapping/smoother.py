@@ -585,9 +585,8 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
         if j % every == 0 or j == K - 1:
             solver.update(graph, values, j, restart=j - solver.start >= seg_kf)
             graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-            current = solver.good
             for u in range(U):
-                est[key(j, u)] = current.atPose3(key(j, u))
+                est[key(j, u)] = solver.pose(key(j, u))
             if progress:
                 progress(j / (K - 1))
     if use_imu or motion is not None:
@@ -633,10 +632,28 @@ class _SegmentedISAM2:
         self.params.setRelinearizeThreshold(cfg.relinearize_threshold)
         self.params.relinearizeSkip = 1
         self.isam = gtsam.ISAM2(self.params)
-        self.good = gtsam.Values()  # the estimate after the last successful update
+        self._good = gtsam.Values()  # the estimate after the last successful update (see ``good``)
+        self._stale = False
+        self.keys: set = set()  # variables of the current segment
         self.frozen: dict = {}  # key -> value (Pose3 or array) of finished segments
         self.start = 0  # keyframe at which the current segment began
         self.segments = 1
+
+    @property
+    def good(self):
+        """The current segment's whole estimate, computed only when asked for (a full back-substitution)."""
+        if self._stale:
+            self._good = self.isam.calculateEstimate()
+            self._stale = False
+        return self._good
+
+    def pose(self, k):
+        """The latest estimate of pose ``k`` of the current segment: solves for that variable only."""
+        return self.isam.calculateEstimatePose3(k)
+
+    def _solved(self, values) -> None:
+        self.keys.update(values.keys())
+        self._stale = True
 
     def _get(self, est, k):
         if k >= _SPIN_KEY0:
@@ -646,7 +663,7 @@ class _SegmentedISAM2:
     def _reenter(self, g, v, k, cov=None) -> None:
         """Add variable ``k`` to ``(g, v)`` at its latest value with a prior (covariance ``cov`` or a fixed one)."""
         gtsam, cfg = self.gtsam, self.cfg
-        val = self._get(self.good, k) if self.good.exists(k) else self.frozen[k]
+        val = self._get(self.good, k) if k in self.keys else self.frozen[k]
         if k >= _SPIN_KEY0:
             factor, sig = gtsam.PriorFactorVector, np.full(1, cfg.spin_sigma)
         elif k >= _BIAS_KEY0:
@@ -657,8 +674,8 @@ class _SegmentedISAM2:
         g.add(factor(k, val, noise))
         v.insert(k, val)
 
-    def _missing(self, graph, values, have) -> list:
-        return sorted({k for k in graph.keyVector() if not values.exists(k) and not have.exists(k)})
+    def _missing(self, graph, values, have: set) -> list:
+        return sorted({k for k in graph.keyVector() if not values.exists(k) and k not in have})
 
     def update(self, graph, values, j: int, restart: bool = False) -> None:
         """Add the factors and new variables of keyframes up to ``j`` and re-solve."""
@@ -666,7 +683,7 @@ class _SegmentedISAM2:
             self._restart(graph, values, j, "segment of %.0f s" % self.cfg.segment_s)
             return
         g, v = graph, values
-        missing = self._missing(graph, values, self.good)  # variables of an earlier segment (map links)
+        missing = self._missing(graph, values, self.keys)  # variables of an earlier segment (map links)
         if missing:
             g, v = self.gtsam.NonlinearFactorGraph(), self.gtsam.Values()
             g.push_back(graph)
@@ -678,27 +695,34 @@ class _SegmentedISAM2:
         except RuntimeError as exc:
             why = str(exc).strip().splitlines()[0]
             logger.warning("smoother: iSAM2 update at keyframe %d failed (%s); starting a new segment", j, why)
+            if self._stale:  # the estimate before the failure was not computed: the best left of it
+                try:
+                    self._good = self.isam.calculateEstimate()
+                except RuntimeError:
+                    self._good = self.isam.getLinearizationPoint()
+                self._stale = False
             self._restart(graph, values, j, why, failed=True)
             return
-        self.good = self.isam.calculateEstimate()
+        self._solved(v)
 
     def _restart(self, graph, values, j: int, why: str, failed: bool = False) -> None:
         gtsam = self.gtsam
         g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
         g.push_back(graph)
         v.insert(values)
-        for k in self._missing(graph, values, gtsam.Values()):
+        good = self.good
+        for k in self._missing(graph, values, set()):
             cov = None
-            if not failed and self.good.exists(k):
+            if not failed and k in self.keys:
                 try:
                     cov = self.isam.marginalCovariance(k)
                 except (RuntimeError, IndexError):
                     pass
             self._reenter(g, v, k, cov)
-        for k in self.good.keys():
-            self.frozen[k] = self._get(self.good, k)
+        for k in good.keys():
+            self.frozen[k] = self._get(good, k)
         self.isam = gtsam.ISAM2(self.params)
-        self.good = gtsam.Values()
+        self._good, self._stale, self.keys = gtsam.Values(), False, set()
         self.start = j
         self.segments += 1
         logger.debug("smoother: new segment at keyframe %d (%s)", j, why)
@@ -707,13 +731,13 @@ class _SegmentedISAM2:
         except RuntimeError as exc:
             raise SmootherError(f"smoother: iSAM2 failed at keyframe {j} in a fresh segment "
                                f"({str(exc).strip().splitlines()[0]}): the factor graph is degenerate") from None
-        self.good = self.isam.calculateEstimate()
+        self._solved(v)
 
     def refine(self) -> None:
         """One more relinearisation pass over the current segment (kept only if it succeeds)."""
         try:
             self.isam.update()
-            self.good = self.isam.calculateEstimate()
+            self._stale = True
         except RuntimeError as exc:
             logger.warning("smoother: final relinearisation failed (%s); keeping the last estimate",
                            str(exc).strip().splitlines()[0])

@@ -1,6 +1,7 @@
 """The factor-graph smoother and the learned pad / motion models (mapping.smoother, mapping.motion)."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -238,6 +239,18 @@ def test_learned_models_load_safely(tmp_path):
         MO.load_motion(tmp_path / "m")
     with pytest.raises(FileNotFoundError, match="not a motion model folder"):
         MO.load_motion(tmp_path / "nothing")
+    # pads for recognised shapes: the true-shape model's mean, the recognised-shape model's sigma
+    for sensors in ("all", "touch"):
+        imu = (gyro, accel) if sensors == "all" else (None, None)
+        rec_model = MO.load_motion(sensors=sensors, target="pad", shapes="recognised")
+        assert rec_model.config.shapes == "recognised"
+        true_mu, true_sig = MO.predict_pads(readings, valves, idx, *imu, sensors=sensors)
+        mu, sig = MO.predict_pads(readings, valves, idx, *imu, sensors=sensors, shapes="recognised")
+        np.testing.assert_array_equal(mu, true_mu)
+        np.testing.assert_array_equal(sig, rec_model.predict(readings, valves, idx, *imu)[1])
+        assert not np.allclose(sig, true_sig)
+    with pytest.raises(ValueError, match="shapes must be"):
+        MO.predict_pads(readings, valves, idx, shapes="estimated")
 
 
 @pytest.mark.parametrize("slope", [0.0, 0.15])
@@ -291,3 +304,22 @@ def test_map_factors_cut_along_track_error_in_a_tube_of_varying_radius(slope):
         assert np.abs(err).max() < 1e-3  # 5 mm -> under 1 mm
     else:
         assert np.abs(err).min() > 4e-3  # a straight tube says nothing along it
+
+
+def test_pad_model_trains_on_recognised_shapes_and_refuses_a_bad_choice(tmp_path):
+    """``mapping motion-train --shapes recognised``: the shipped recogniser's pad fits are the targets."""
+    from mapping.cli import main as mapping_main
+    from simdata.generate import GenerateConfig, generate_dataset
+
+    data = tmp_path / "ds"
+    generate_dataset(data, GenerateConfig(episodes=4, worlds=("cave", "pipe", "channel"), seed=28, duration=4.0,
+                                          eval_duration=0.0, rate=50.0, random_start=False), workers=1)
+    out = tmp_path / "pad_rec"
+    assert mapping_main(["motion-train", "--data", str(data), "--out", str(out), "--target", "pad", "--sensors",
+                         "touch", "--shapes", "recognised", "--epochs", "2"]) == 0
+    m = MO.load_motion(out)
+    assert m.config.shapes == "recognised" and m.config.target == "pad"
+    report = json.loads((out / "train.json").read_text())
+    assert report["shapes"] == "recognised" and report["n_train"] > 0 and np.isfinite(report["val_nll"])
+    with pytest.raises(ValueError, match="shapes must be one of"):
+        MO.MotionConfig(shapes="estimated")
