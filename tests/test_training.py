@@ -119,7 +119,7 @@ def test_bad_config_fails_before_heavy_work(tiny, tmp_path, monkeypatch, capsys)
     def boom(*a, **k):
         raise AssertionError("data was loaded before the config was checked")
 
-    monkeypatch.setattr(tt, "train_val", boom)
+    monkeypatch.setattr(tt, "train_val_many", boom)
     (tmp_path / "bad.yaml").write_text("lr: -1\n")
     run = tmp_path / "run"
     assert train_main(["--data", str(tiny), "--out", str(run), "--config", str(tmp_path / "bad.yaml")]) == 2
@@ -233,6 +233,30 @@ def test_empty_val_split_falls_back_to_held_out_episodes(tiny_noval, caplog, tmp
     assert not set(train_set.indices) & set(val_set.indices)
     summary = train(cfg(tiny_noval, max_steps=5), tmp_path / "run", progress=False)
     assert summary["val_episodes"] == 1 and "held-out" in summary["val_split"]
+
+
+def test_several_datasets_train_together_and_must_agree(tiny, tiny_noval, tmp_path):
+    """``data`` may list several datasets: their train and val splits are joined, each keeping its own split."""
+    from simdata.dataset import init_dataset
+
+    a_train, a_val = tdata.train_val(tiny)
+    b_train, b_val = tdata.train_val(tiny_noval)
+    train_set, val_set = tdata.train_val_many([tiny, tiny_noval])
+    assert train_set.n_episodes == a_train.n_episodes + b_train.n_episodes
+    assert val_set.n_episodes == a_val.n_episodes + b_val.n_episodes
+    assert len(set(train_set.indices)) == train_set.n_episodes and not set(train_set.indices) & set(val_set.indices)
+    np.testing.assert_array_equal(train_set.readings[:a_train.n_frames], a_train.readings)
+    config = cfg(tiny, max_steps=3, kind="mlp", model={"hidden_size": 8}).replace(data=[str(tiny), str(tiny_noval)])
+    assert config.data_paths == (str(tiny), str(tiny_noval))
+    assert TrainConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config  # round trip
+    summary = train(config, tmp_path / "two", progress=False)
+    assert summary["train_episodes"] == train_set.n_episodes and summary["val_episodes"] == val_set.n_episodes
+    other = tmp_path / "fast"
+    init_dataset(other, {"what": "test"}, 50.0, 5, {"level": "default"})
+    with pytest.raises(ConfigError, match="rate_hz"):
+        train(cfg(tiny, max_steps=3).replace(data=[str(tiny), str(other)]), tmp_path / "bad", progress=False)
+    with pytest.raises(ConfigError, match="TrainConfig.data"):
+        TrainConfig(data=[])
 
 
 # ------------------------------------------------------------------------------------------ training

@@ -1,6 +1,6 @@
 """The command lines of ``training`` (the only module here that prints): ``recog-train`` and ``recog-eval``.
 
-    recog-train --data DIR --out RUN [--config FILE] [--resume] ...   (training.train)
+    recog-train --data DIR [DIR ...] --out RUN [--config FILE] [--resume] ...   (training.train)
     recog-eval --model RUN --data DIR --out DIR [--mlp RUN] ...       (training.evaluate)
 
 See docs/training.md.
@@ -31,7 +31,8 @@ DIRECT_FIELDS = ("kind", "max_steps", "batch_size", "lr", "window", "stride", "b
 
 def train_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="recog-train", description="Train a shape recogniser (ShapeLSTM or MLP baseline).")
-    p.add_argument("--data", help="dataset directory (simdata format); overrides data: of the config")
+    p.add_argument("--data", nargs="+", help="dataset directory (simdata format), or several trained on together; "
+                   "overrides data: of the config")
     p.add_argument("--out", required=True, type=pathlib.Path, help="run directory")
     p.add_argument("--config", type=pathlib.Path, help="YAML/TOML/JSON TrainConfig (default: built-in defaults)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its newest checkpoint")

@@ -50,8 +50,10 @@ class TrainConfig:
 
     Attributes
     ----------
-    data : str
-        Dataset directory (``simdata.dataset`` format); the CLI's ``--data`` overrides it.
+    data : str or tuple of str
+        Dataset directory (``simdata.dataset`` format), or several: their train splits are
+        trained on together and their val splits validate together (same frame rate and unit
+        count; each keeps its own split by world seed).  The CLI's ``--data`` overrides it.
     kind : str
         ``"lstm"`` (:class:`recog.ShapeLSTM`) or ``"mlp"`` (:class:`recog.MLPBaseline`).
     model : ModelConfig
@@ -177,9 +179,16 @@ class TrainConfig:
         def bad(name, want, got):
             raise ConfigError(f"TrainConfig.{name} must be {want}, got {got!r}")
 
-        if not isinstance(self.data, (str, pathlib.Path)):
-            bad("data", "a path string", self.data)
-        object.__setattr__(self, "data", str(self.data))
+        data = self.data
+        if isinstance(data, (list, tuple)):
+            if not data or not all(isinstance(x, (str, pathlib.Path)) and str(x) for x in data):
+                bad("data", "a path string or a non-empty list of path strings", data)
+            data = str(data[0]) if len(data) == 1 else tuple(str(x) for x in data)
+        elif isinstance(data, (str, pathlib.Path)):
+            data = str(data)
+        else:
+            bad("data", "a path string or a list of path strings", data)
+        object.__setattr__(self, "data", data)
         if self.kind not in KINDS:
             bad("kind", f"one of {', '.join(KINDS)}", self.kind)
         if isinstance(self.model, dict):
@@ -233,12 +242,21 @@ class TrainConfig:
         if self.reading_noise > 0.01:
             bad("reading_noise", "at most 0.01 m (it is a length in metres, not mm)", self.reading_noise)
 
+    @property
+    def data_paths(self) -> tuple[str, ...]:
+        """The dataset directories, one or several (empty if ``data`` is unset)."""
+        if isinstance(self.data, tuple):
+            return self.data
+        return (self.data,) if self.data else ()
+
     # ------------------------------------------------------------------------------- round trip
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-ready dict (``model`` nested, ``betas`` a list)."""
+        """Plain JSON-ready dict (``model`` nested, ``betas`` a list, several datasets a list)."""
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         d["model"] = self.model.to_dict()
         d["betas"] = list(self.betas)
+        if isinstance(d["data"], tuple):
+            d["data"] = list(d["data"])
         return d
 
     @classmethod

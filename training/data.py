@@ -235,6 +235,28 @@ def train_val(root, *, num_workers: int = 0, holdout_fraction: float = 0.1, with
             _concat([last], train.indices, train.worlds, "val (last 20 % of the training episode)"))
 
 
+INDEX_OFFSET = 1_000_000
+"""Episode ``i`` of the ``d``-th dataset of several is ``i + d * INDEX_OFFSET`` in a joined split."""
+
+
+def join_splits(splits: list[SplitData], name: str | None = None) -> SplitData:
+    """Splits of several datasets as one (copies); indices offset by :data:`INDEX_OFFSET` per dataset."""
+    if len(splits) == 1:
+        return splits[0]
+    parts, indices, worlds = [], [], []
+    for d, sp in enumerate(splits):
+        parts += [sp.episode(e) for e in range(sp.n_episodes)]
+        indices += [int(i) + d * INDEX_OFFSET for i in sp.indices]
+        worlds += list(sp.worlds)
+    return _concat(parts, indices, worlds, name if name is not None else " + ".join(sorted({s.name for s in splits})))
+
+
+def train_val_many(roots, **kw) -> tuple[SplitData, SplitData]:
+    """:func:`train_val` of each dataset in ``roots``, joined (:func:`join_splits`)."""
+    pairs = [train_val(r, **kw) for r in roots]
+    return join_splits([p[0] for p in pairs], "train"), join_splits([p[1] for p in pairs])
+
+
 def fit_normalizer(train: SplitData) -> Normalizer:
     """:meth:`recog.Normalizer.fit` on every frame and unit of the training set."""
     return Normalizer.fit(train.readings, train.valves, train.shapes)

@@ -45,7 +45,7 @@ from simdata.dataset import Dataset
 from . import checkpoint as ckpt
 from .config import ConfigError, TrainConfig
 from .data import (SensorResampler, SplitData, Windows, WindowSampler, augment_noise, effective_window, fit_normalizer, gather,
-                   split_fingerprint, train_val)
+                   split_fingerprint, train_val_many)
 
 log = logging.getLogger(__name__)
 
@@ -518,7 +518,12 @@ def train(config: TrainConfig, out, *, resume: bool = False, stop_after: int | N
     run = pathlib.Path(out)
     if not config.data:
         raise ConfigError("TrainConfig.data is empty: pass --data DIR or set data: in the config")
-    Dataset(config.data)  # info.json readable? (cheap; before the device and data work)
+    found = [Dataset(p) for p in config.data_paths]  # info.json readable? (cheap; before the device and data work)
+    for other in found[1:]:
+        for key in ("rate_hz", "n_units"):
+            if other.info[key] != found[0].info[key]:
+                raise ConfigError(f"TrainConfig.data: {other.root} has {key} {other.info[key]}, "
+                                  f"{found[0].root} {found[0].info[key]}; datasets trained together must agree")
     prepare_run_dir(run, config, resume)
 
     dist = setup_distributed(config.device)
@@ -545,16 +550,17 @@ def _train(config: TrainConfig, run: pathlib.Path, dist: Dist, resume: bool, sto
         config.save(run / "config.json")
 
     # ---- data --------------------------------------------------------------------------------
-    ds = Dataset(config.data)  # one snapshot of info.json (a dataset may still be growing)
-    train_set, val_set = train_val(ds, num_workers=config.num_workers, with_lengths=bool(config.resample_sensor),
-                                   progress=progress and dist.is_main)
+    dss = [Dataset(p) for p in config.data_paths]  # one snapshot of each info.json (a dataset may still be growing)
+    ds = dss[0]
+    train_set, val_set = train_val_many(dss, num_workers=config.num_workers, with_lengths=bool(config.resample_sensor),
+                                        progress=progress and dist.is_main)
     if config.train_worlds and config.train_worlds < train_set.n_episodes:
         log.info("using the first %d of %d training episodes (train_worlds)", config.train_worlds, train_set.n_episodes)
         train_set = train_set.subset(list(range(config.train_worlds)), "train")
     resampler = (SensorResampler(train_set, config.resample_sensor, ds.rate_hz, config.seed, config.resample_every,
                                  drift_start_s=config.drift_start_s)
                  if config.resample_sensor else None)
-    fingerprint = split_fingerprint(ds, "train") + "/" + split_fingerprint(ds, "val")
+    fingerprint = "+".join(split_fingerprint(d, "train") + "/" + split_fingerprint(d, "val") for d in dss)
     window = effective_window(train_set.episode_lengths, config.window)
     if window <= config.burn_in:
         raise ConfigError(f"TrainConfig.burn_in ({config.burn_in}) leaves nothing of the {window}-frame windows")
@@ -589,7 +595,8 @@ def _train(config: TrainConfig, run: pathlib.Path, dist: Dist, resume: bool, sto
 
     def extra_meta(val: dict) -> dict:
         return {"trainer": "training.train", "step": st.step, "epoch": round(sampler.epochs_done, 4),
-                "val_loss": val["loss"], "val_mean_mm": val["mean_mm"], "data": str(config.data),
+                "val_loss": val["loss"], "val_mean_mm": val["mean_mm"],
+                "data": str(config.data) if isinstance(config.data, str) else list(config.data),
                 "data_fingerprint": fingerprint, "train_episodes": train_set.n_episodes,
                 "train_frames": train_set.n_frames, "val_split": val_set.name, "config": config.to_dict()}
 
