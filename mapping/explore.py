@@ -156,9 +156,9 @@ def load_recognizer(model: str | None):
     """The streaming recogniser and its metadata for a run or model directory.
 
     ``None``: the shipped MLP (``recog.DEFAULT_MLP_DIR``), the most accurate shipped recogniser
-    (test split 1.14 mm mean against the LSTM's 1.33, ``docs/recognition.md``) and the better one
-    for odometry on the development crawls (seed-100 cave / pipe, smoother drift 12 / 8 % against
-    24 / 47 % with the LSTM).
+    (``rec2_v1`` test split 1.11 mm mean against the LSTM's 1.19, six-pad ``rec6`` test 1.16 against
+    1.29; ``docs/training.md``) and, in its earlier version, the better one for odometry on the
+    development crawls (seed-100 cave / pipe, smoother drift 12 / 8 % against 24 / 47 % with the LSTM).
     """
     import recog
 

@@ -75,13 +75,14 @@ class SmootherConfig:
     """Per-node sigma of a recognised shape where the recogniser gives none, m (the shipped LSTM's
     mean node error is 1.6-1.7 mm on the development crawls, with heavier tails; 1.0 mm gave 25.5 /
     13.5 % drift there, 2.5 mm 17.7 / 13.9 %)."""
-    recognizer_sigma_scale: float = 4.0
+    recognizer_sigma_scale: float = 8.0
     """Factor on the recogniser's own per-node sigma (``node_sigma`` of :func:`smooth`).  Its sigma is
     calibrated per frame on 60 s test episodes, but a unit's recognition error persists over many
     keyframes (a wedged or late-episode shape stays wrong for seconds), so independent joint factors
-    at 10 Hz would count the same error many times.  Chosen on the four development crawls
-    (seed-100 cave and pipe, 150 s and 250 s; recognised shapes, headline smoother): mean drift
-    11.0 / 9.4 / 6.3 / 8.6 / 15.9 % at x1 / 2 / 4 / 8 / 16."""
+    at 10 Hz would count the same error many times.  Chosen on the ten development crawls
+    (``docs/mapping.md``; recognised shapes of the shipped MLP, headline smoother): mean drift
+    20.7 / 17.1 % at x4 / 8 (x8 lower on 8 of 10), and on the first six 10.5 / 10.0 / 8.5 / 8.9 %
+    at x2 / 4 / 8 / 16.  (For the MLP shipped before, trained on two-pad robots only, x4 was best.)"""
     pad_sigma: float = 1.0e-3
     """Pad-node motion allowed per keyframe interval while anchored, m."""
     pad_rot_sigma: float = 1.0 * DEG
