@@ -302,8 +302,6 @@ def add_robot(spec: mujoco.MjSpec, config: RobotConfig, origin=(0.0, 0.0, 0.0), 
                               solref=config.joint_solref, solimp=config.joint_solimp)
 
 
-_SENSOR_OFF = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
-
 ROBOT_CLASS = "robot"
 """MjSpec default class of the robot's collision geoms (``robot_bumper`` below it for the pads)."""
 
@@ -643,14 +641,7 @@ class Robot:
         if self._spin_count % self._spin_every == 0:
             self._hold_spin()
         self._spin_count += 1
-        m = self.model
-        if k > 1:  # sensors (the IMUs: the accelerometer needs a whole extra RNE pass) only on the step sampled
-            m.opt.disableflags |= _SENSOR_OFF
-            try:
-                mujoco.mj_step(m, self.data, nstep=k - 1)
-            finally:
-                m.opt.disableflags &= ~_SENSOR_OFF
-        mujoco.mj_step(m, self.data)
+        mujoco.mj_step(self.model, self.data, nstep=k)
         imu = self._views["imu"]
         self._imu_sum += self.data.sensordata[self._imu_adr] if imu is None else imu  # one internal sample per period
         self._imu_n += 1
