@@ -424,14 +424,14 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
         key = (target, imu, shapes)
         if key not in learned:
             idx = SM.keyframes(T, rate, SM.SmootherConfig().keyframe_rate)
-            sig = (rec["imu_gyro"], rec["imu_accel"]) if imu else (None, None)
+            gyro_accel = (rec["imu_gyro"], rec["imu_accel"]) if imu else (None, None)
             sensors_ = "all" if imu else "touch"
             if target == "pad":  # the pad factor's sigma depends on where the shapes come from
-                learned[key] = MO.predict_pads(rec["readings"], rec["valves"], idx, *sig, sensors=sensors_,
+                learned[key] = MO.predict_pads(rec["readings"], rec["valves"], idx, *gyro_accel, sensors=sensors_,
                                                shapes=shapes, models=models)
             else:
                 learned[key] = MO.load_motion(sensors=sensors_, target=target).predict(rec["readings"], rec["valves"],
-                                                                                       idx, *sig)
+                                                                                       idx, *gyro_accel)
         return learned[key]
 
     def smoother_of(shapes, grip_name, imu, gyro=False, motion=False, map_factors=False, node_sigma=None,

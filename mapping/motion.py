@@ -230,10 +230,10 @@ def predict_pads(readings, valves, idx, gyro=None, accel=None, sensors: str = "a
     True shapes: the ``pad_{sensors}`` model's mean and sigma.  Recognised shapes: the same
     mean, with the sigma of ``pad_{sensors}_recognised``, a model trained on the shipped
     recogniser's pad fits (``mapping motion-train --shapes recognised``).  Its sigma knows
-    when a recognised fit is unreliable (1.1-1.4x the true-shape sigma at the median, 3-10x at
-    the 90th percentile on the development crawls); its own mean is not used: the smoother on
-    recognised shapes drifted 13.3 % with it against 6.3 % with the true-shape mean (seed-100
-    development crawls, mean of four), and the mix gave 5.2 % (``docs/mapping.md``).
+    when a recognised fit is unreliable; its own mean is not used (with the MLP shipped before, on
+    the seed-100 development crawls: sigma 1.1-1.4x the true-shape one at the median, 3-10x at the
+    90th percentile; drift 13.3 % with its mean, 6.3 % with the true-shape model alone, 5.2 % with
+    the mix; ``docs/mapping.md``).
 
     Parameters
     ----------
