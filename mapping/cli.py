@@ -110,13 +110,17 @@ def _contact_train(args) -> int:
     from .contact_detect import train_detector
 
     try:
-        scores = train_detector(args.data, args.out, epochs=args.epochs, seed=args.seed)
+        scores = train_detector(args.data, args.out, epochs=args.epochs, seed=args.seed,
+                                still_speed=None if args.still_speed <= 0 else args.still_speed / 1000.0)
     except (DatasetError, ValueError) as exc:
         print(f"mapping contact-train: error: {exc}", file=sys.stderr)
         return 2
+    def fmt(v, unit=""):
+        return "n/a" if v is None else f"{v:.3f}{unit}"
+
     for name, s in scores.items():
-        print(f"{name:8s} val precision {s['precision']:.3f} recall {s['recall']:.3f} f1 {s['f1']:.3f} "
-              f"onset delay {s['onset_delay_s']:.3f} s")
+        print(f"{name:8s} val precision {fmt(s['precision'])} recall {fmt(s['recall'])} f1 {fmt(s['f1'])} "
+              f"onset delay {fmt(s['onset_delay_s'], ' s')}")
     print(f"wrote {args.out}")
     return 0
 
@@ -197,6 +201,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--epochs", type=int, default=25)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--still-speed", type=float, default=5.0,
+                   help="label: bilateral contact with a waist slower than this, mm/s (0: contact alone; default 5)")
     p.set_defaults(func=_contact_train)
     p = sub.add_parser("motion-train", help="train a learned pad or motion model on datasets' true unit poses")
     p.add_argument("--data", type=Path, nargs="+", required=True, help="one or more datasets (train / val splits)")

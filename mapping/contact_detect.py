@@ -230,13 +230,65 @@ def load_default_detector() -> LearnedDetector:
     return LearnedDetector.load(DEFAULT_DETECTOR_DIR)
 
 
-def train_detector(data, out, epochs: int = 30, seed: int = 0, max_frames: int = 400_000) -> dict:
+STILL_SPEED = 5e-3
+"""Waist speed (m/s) below which a unit in bilateral contact counts as anchored (:func:`anchored_truth`).
+
+A unit in contact is not still for ~0.2 s at each end of a grip: on the development crawls its
+waist moves at 15 mm/s (median) in the first frame of contact, 4 mm/s by the 10th, and speeds up
+from 2 to 23 mm/s over the last 10 frames before the contact ends (``docs/mapping.md``).  5 mm/s
+is about where the settled part of a grip begins; not tuned further."""
+
+
+def anchored_truth(bilateral: np.ndarray, nodes_world: np.ndarray, rate: float,
+                   still_speed: float | None = STILL_SPEED) -> np.ndarray:
+    """Which units are anchored: in bilateral contact and, unless ``still_speed`` is None, still.
+
+    Parameters
+    ----------
+    bilateral : (T, U) bool
+        ``contact_truth/bilateral``.
+    nodes_world : (T, U, 12, 3) float
+        ``nodes/world``, m.
+    rate : float
+        Frame rate, Hz.
+    still_speed : float or None
+        Largest waist-centroid speed into or out of the frame, m/s.
+
+    Returns
+    -------
+    (T, U) bool
+    """
+    from .smoother import WAIST_NODES
+
+    out = np.asarray(bilateral, dtype=bool)
+    if still_speed is None:
+        return out
+    W = np.asarray(nodes_world, dtype=float)[:, :, WAIST_NODES].mean(axis=2)  # (T, U, 3)
+    v = np.zeros(W.shape[:2])
+    v[1:] = np.linalg.norm(np.diff(W, axis=0), axis=-1) * rate
+    v = np.maximum(v, np.r_[v[1:], v[-1:]])  # into and out of the frame
+    return out & (v < still_speed)
+
+
+def _finite_mean(values) -> float | None:
+    """Mean of the finite values (None if there are none: e.g. no onset in a short val episode)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if len(v) else None
+
+
+def train_detector(data, out, epochs: int = 30, seed: int = 0, max_frames: int = 400_000,
+                   still_speed: float | None = STILL_SPEED) -> dict:
     """Train a :class:`LearnedDetector` on a dataset's train split, select on val; save it into ``out``.
+
+    The label is :func:`anchored_truth`: bilateral contact and, with ``still_speed`` (m/s; None:
+    contact alone, as before), a waist slower than that, so the pad factors it gates hold still.
 
     Returns
     -------
     dict
-        Scores (:func:`score`) of the learned, settle and valve detectors on the val split.
+        Scores (:func:`score`) of the learned, settle and valve detectors on the val split, against
+        the same label.
     """
     import torch
 
@@ -244,14 +296,15 @@ def train_detector(data, out, epochs: int = 30, seed: int = 0, max_frames: int =
 
     ds = dataset.Dataset(data)
     rate = ds.rate_hz
-    keys = ["thread/reading", "valves", "contact_truth/bilateral"]
+    keys = ["thread/reading", "valves", "contact_truth/bilateral", "nodes/world"]
 
     def split(name):
         X, Y, eps = [], [], []
         for e in ds.episodes(name):
             a = ds.load(e["index"], keys)
+            a["anchored"] = anchored_truth(a["contact_truth/bilateral"], a["nodes/world"], rate, still_speed)
             X.append(features(a["thread/reading"], a["valves"], rate).reshape(-1, N_FEATURES))
-            Y.append(a["contact_truth/bilateral"].reshape(-1).astype(np.float32))
+            Y.append(a["anchored"].reshape(-1).astype(np.float32))
             eps.append(a)
         return (np.concatenate(X), np.concatenate(Y), eps) if X else (None, None, [])
 
@@ -287,14 +340,14 @@ def train_detector(data, out, epochs: int = 30, seed: int = 0, max_frames: int =
     det.net.load_state_dict(best_state)
     scores = {}
     for name, d in (("learned", det), ("settle", SettleDetector()), ("valves", valve_detector)):
-        per = [score(d(a["thread/reading"], a["valves"], rate), a["contact_truth/bilateral"].astype(bool), rate)
-               for a in val_eps]
-        scores[name] = {k: float(np.nanmean([p[k] for p in per])) for k in ("precision", "recall", "f1",
-                                                                              "onset_delay_s", "missed_onsets")}
+        per = [score(d(a["thread/reading"], a["valves"], rate), a["anchored"], rate) for a in val_eps]
+        scores[name] = {k: _finite_mean([p[k] for p in per]) for k in ("precision", "recall", "f1",
+                                                                         "onset_delay_s", "missed_onsets")}
     det.save(out, extra={"data": str(data), "val_bce": best, "val_scores": scores, "epochs": epochs, "seed": seed,
-                         "train_frames": int(len(Xtr))})
+                         "train_frames": int(len(Xtr)), "still_speed": still_speed,
+                         "label": "bilateral contact" + ("" if still_speed is None else f" and waist speed < {still_speed} m/s")})
     return scores
 
 
 __all__ = ["SettleDetector", "valve_detector", "score", "features", "LearnedDetector", "train_detector", "N_FEATURES",
-           "load_default_detector", "DEFAULT_DETECTOR_DIR"]
+           "load_default_detector", "DEFAULT_DETECTOR_DIR", "anchored_truth", "STILL_SPEED"]

@@ -36,8 +36,11 @@ def test_settle_detector_beats_the_valves_against_the_truth(crawl):
 def test_shipped_learned_detector_loads_safely_and_beats_the_valves(crawl, tmp_path):
     from mapping.contact_detect import DEFAULT_DETECTOR_DIR, LearnedDetector, load_default_detector
 
-    det = load_default_detector()
-    truth = crawl["contact_truth/bilateral"].astype(bool)
+    from mapping.contact_detect import anchored_truth
+
+    det = load_default_detector()  # trained on "in contact and still", scored against the same
+    truth = anchored_truth(crawl["contact_truth/bilateral"].astype(bool), crawl["nodes/world"], 50.0)
+    assert 0.1 < truth.mean() < crawl["contact_truth/bilateral"].mean()
     p = det(crawl["thread/reading"], crawl["valves"], 50.0)
     assert p.shape == truth.shape and np.all((p >= 0) & (p <= 1))
     learned = score(p, truth, 50.0)
@@ -69,3 +72,40 @@ def test_accelerometer_tilt_reduces_odometry_drift(crawl):
     assert drift[True] < 0.8 * drift[False]  # the accelerometer removes the pitch that builds up per grip
     with pytest.raises(ValueError, match="lsq"):
         O.run_odometry(shapes, grip, R[0], t[0], anchor="longest", up=up)
+
+
+def test_anchored_truth_is_contact_and_a_still_waist():
+    """The detector's label: a unit in bilateral contact whose waist moves faster than STILL_SPEED is not anchored."""
+    from mapping.contact_detect import STILL_SPEED, anchored_truth
+    from mapping.smoother import WAIST_NODES
+
+    T, U, rate = 40, 2, 50.0
+    nodes = np.zeros((T, U, 12, 3))
+    speed = np.where(np.arange(T) < 20, 0.5 * STILL_SPEED, 3.0 * STILL_SPEED)  # unit 0 speeds up halfway
+    x = np.r_[0.0, np.cumsum(speed[1:] / rate)]
+    nodes[:, 0, WAIST_NODES, 0] = x[:, None]
+    bilateral = np.ones((T, U), dtype=bool)
+    bilateral[:5, 1] = False
+    a = anchored_truth(bilateral, nodes, rate)
+    assert a[:19, 0].all() and not a[20:, 0].any()  # the frame into the fast stretch already counts as moving
+    np.testing.assert_array_equal(a[:, 1], bilateral[:, 1])  # a still unit: contact alone
+    np.testing.assert_array_equal(anchored_truth(bilateral, nodes, rate, None), bilateral)
+
+
+def test_contact_detector_trains_on_anchored_and_still(tmp_path):
+    from mapping.cli import main as mapping_main
+    from mapping.contact_detect import LearnedDetector
+    from simdata.generate import GenerateConfig, generate_dataset
+
+    data = tmp_path / "ds"
+    generate_dataset(data, GenerateConfig(episodes=4, worlds=("cave", "pipe", "channel"), seed=28, duration=3.0,
+                                          eval_duration=0.0, rate=50.0, random_start=False), workers=1)
+    out = tmp_path / "det"
+    assert mapping_main(["contact-train", "--data", str(data), "--out", str(out), "--epochs", "2"]) == 0
+    det = LearnedDetector.load(out)
+    p = det(np.full((20, 5, 24), 0.06), np.zeros((20, 5, 2)), 50.0)
+    assert p.shape == (20, 5) and np.all((p >= 0) & (p <= 1))
+    import json
+
+    extra = json.loads((out / "detector.json").read_text())["extra"]
+    assert extra["still_speed"] == 0.005 and "waist speed" in extra["label"]
