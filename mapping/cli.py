@@ -201,8 +201,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--epochs", type=int, default=25)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--still-speed", type=float, default=5.0,
-                   help="label: bilateral contact with a waist slower than this, mm/s (0: contact alone; default 5)")
+    p.add_argument("--still-speed", type=float, default=0.0,
+                   help="label: bilateral contact with a waist slower than this, mm/s (default 0: contact alone, "
+                        "the shipped detector's label)")
     p.set_defaults(func=_contact_train)
     p = sub.add_parser("motion-train", help="train a learned pad or motion model on datasets' true unit poses")
     p.add_argument("--data", type=Path, nargs="+", required=True, help="one or more datasets (train / val splits)")

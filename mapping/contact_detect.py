@@ -231,7 +231,9 @@ def load_default_detector() -> LearnedDetector:
 
 
 STILL_SPEED = 5e-3
-"""Waist speed (m/s) below which a unit in bilateral contact counts as anchored (:func:`anchored_truth`).
+"""Waist speed (m/s) below which a unit in bilateral contact counts as anchored and still
+(:func:`anchored_truth`, ``mapping contact-train --still-speed 5``; an experiment, not the shipped
+detector's label).
 
 A unit in contact is not still for ~0.2 s at each end of a grip: on the development crawls its
 waist moves at 15 mm/s (median) in the first frame of contact, 4 mm/s by the 10th, and speeds up
@@ -240,7 +242,7 @@ is about where the settled part of a grip begins; not tuned further."""
 
 
 def anchored_truth(bilateral: np.ndarray, nodes_world: np.ndarray, rate: float,
-                   still_speed: float | None = STILL_SPEED) -> np.ndarray:
+                   still_speed: float | None = None) -> np.ndarray:
     """Which units are anchored: in bilateral contact and, unless ``still_speed`` is None, still.
 
     Parameters
@@ -278,11 +280,11 @@ def _finite_mean(values) -> float | None:
 
 
 def train_detector(data, out, epochs: int = 30, seed: int = 0, max_frames: int = 400_000,
-                   still_speed: float | None = STILL_SPEED) -> dict:
+                   still_speed: float | None = None) -> dict:
     """Train a :class:`LearnedDetector` on a dataset's train split, select on val; save it into ``out``.
 
-    The label is :func:`anchored_truth`: bilateral contact and, with ``still_speed`` (m/s; None:
-    contact alone, as before), a waist slower than that, so the pad factors it gates hold still.
+    The label is :func:`anchored_truth`: bilateral contact (the shipped detector's) or, with
+    ``still_speed`` (m/s, e.g. :data:`STILL_SPEED`), contact with a waist slower than that.
 
     Returns
     -------

@@ -36,11 +36,8 @@ def test_settle_detector_beats_the_valves_against_the_truth(crawl):
 def test_shipped_learned_detector_loads_safely_and_beats_the_valves(crawl, tmp_path):
     from mapping.contact_detect import DEFAULT_DETECTOR_DIR, LearnedDetector, load_default_detector
 
-    from mapping.contact_detect import anchored_truth
-
-    det = load_default_detector()  # trained on "in contact and still", scored against the same
-    truth = anchored_truth(crawl["contact_truth/bilateral"].astype(bool), crawl["nodes/world"], 50.0)
-    assert 0.1 < truth.mean() < crawl["contact_truth/bilateral"].mean()
+    det = load_default_detector()
+    truth = crawl["contact_truth/bilateral"].astype(bool)
     p = det(crawl["thread/reading"], crawl["valves"], 50.0)
     assert p.shape == truth.shape and np.all((p >= 0) & (p <= 1))
     learned = score(p, truth, 50.0)
@@ -86,13 +83,13 @@ def test_anchored_truth_is_contact_and_a_still_waist():
     nodes[:, 0, WAIST_NODES, 0] = x[:, None]
     bilateral = np.ones((T, U), dtype=bool)
     bilateral[:5, 1] = False
-    a = anchored_truth(bilateral, nodes, rate)
+    a = anchored_truth(bilateral, nodes, rate, STILL_SPEED)
     assert a[:19, 0].all() and not a[20:, 0].any()  # the frame into the fast stretch already counts as moving
     np.testing.assert_array_equal(a[:, 1], bilateral[:, 1])  # a still unit: contact alone
-    np.testing.assert_array_equal(anchored_truth(bilateral, nodes, rate, None), bilateral)
+    np.testing.assert_array_equal(anchored_truth(bilateral, nodes, rate), bilateral)  # default: contact alone
 
 
-def test_contact_detector_trains_on_anchored_and_still(tmp_path):
+def test_contact_detector_trains_on_anchored_and_still_on_request(tmp_path):
     from mapping.cli import main as mapping_main
     from mapping.contact_detect import LearnedDetector
     from simdata.generate import GenerateConfig, generate_dataset
@@ -101,7 +98,8 @@ def test_contact_detector_trains_on_anchored_and_still(tmp_path):
     generate_dataset(data, GenerateConfig(episodes=4, worlds=("cave", "pipe", "channel"), seed=28, duration=3.0,
                                           eval_duration=0.0, rate=50.0, random_start=False), workers=1)
     out = tmp_path / "det"
-    assert mapping_main(["contact-train", "--data", str(data), "--out", str(out), "--epochs", "2"]) == 0
+    assert mapping_main(["contact-train", "--data", str(data), "--out", str(out), "--epochs", "2",
+                         "--still-speed", "5"]) == 0
     det = LearnedDetector.load(out)
     p = det(np.full((20, 5, 24), 0.06), np.zeros((20, 5, 2)), 50.0)
     assert p.shape == (20, 5) and np.all((p >= 0) & (p <= 1))
