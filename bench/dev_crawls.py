@@ -1,0 +1,49 @@
+"""Record the development crawls: the explore worlds that defaults are chosen on, never scored.
+
+The set of ``docs/mapping.md`` ("The development crawls"), recorded as ``mapping explore`` records
+them (six pads, explore gait and sensors) but not mapped: the cave and pipe of seed 100 at 150 s
+and 250 s, and of seeds 101 and 102 at 250 s (D3's two val crawls come with D3 itself).  Each goes
+to ``OUT/dev-<world><seed>-<seconds>/episode`` (a one-episode dataset for ``mapping run`` or the
+smoother directly); existing ones are kept, so a run resumes.
+
+    .venv/bin/python bench/dev_crawls.py OUT [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+CRAWLS = [("cave", 100, 150.0), ("pipe", 100, 150.0), ("cave", 100, 250.0), ("pipe", 100, 250.0),
+          ("cave", 101, 250.0), ("pipe", 101, 250.0), ("cave", 102, 250.0), ("pipe", 102, 250.0)]
+
+
+def record_one(out: Path, world: str, seed: int, seconds: float) -> Path:
+    """Record one crawl into ``out / "episode"`` (skipped if it exists)."""
+    from mapping import explore as X
+
+    target = out / "episode"
+    if (target / "info.json").is_file():
+        return target
+    config = X.ExploreConfig(world=world, seed=seed, max_time=seconds, video=False)
+    arrays, attrs = X.record_crawl(config, X._world(config))
+    X.save_episode(target, arrays, attrs, config.rate, config.sensor)
+    return target
+
+
+def main(argv=None) -> list:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--workers", type=int, default=2)
+    a = ap.parse_args(argv)
+    jobs = [(a.out / f"dev-{w}{s}-{int(t)}", w, s, t) for w, s, t in CRAWLS]
+    with ProcessPoolExecutor(max_workers=max(1, a.workers)) as pool:
+        done = list(pool.map(record_one, *zip(*jobs)))
+    for d in done:
+        print(d, flush=True)
+    return done
+
+
+if __name__ == "__main__":
+    main()
