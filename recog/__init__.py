@@ -9,6 +9,8 @@ Modules
 ``recog.baselines``
     :class:`GeometricBaseline` (least squares on thread and strut lengths, no learning) and
     :class:`MLPBaseline` (memoryless network, same interface and checkpoints).
+``recog.tcn``
+    :class:`ShapeTCN` (dilated causal convolutions: the temporal-convolution memory ablation).
 ``recog.bench``
     Streaming step timing (``python -m recog.bench``).
 ``recog.default_model/``
@@ -25,6 +27,7 @@ import pathlib as _pathlib
 from .baselines import GeometricBaseline, MLPBaseline, MLPRecognizer, length_jacobian
 from .model import (FORMAT_NAME, FORMAT_VERSION, ModelConfig, ModelError, Normalizer, ShapeLSTM, ShapeModel,
                     ShapeRecognizer, load_model, save_model)
+from .tcn import ShapeTCN
 
 DEFAULT_MODEL_DIR = _pathlib.Path(__file__).resolve().parent / "default_model"
 """Directory of the shipped default model (``model.safetensors`` + ``model.json``)."""
@@ -73,6 +76,6 @@ def load_default_mlp() -> ShapeModel:
 
 __all__ = [
     "DEFAULT_MLP_DIR", "load_default_mlp", "DEFAULT_MODEL_DIR", "FORMAT_NAME", "FORMAT_VERSION", "GeometricBaseline", "MLPBaseline", "MLPRecognizer",
-    "ModelConfig", "ModelError", "Normalizer", "ShapeLSTM", "ShapeModel", "ShapeRecognizer", "length_jacobian",
+    "ModelConfig", "ModelError", "Normalizer", "ShapeLSTM", "ShapeModel", "ShapeTCN", "ShapeRecognizer", "length_jacobian",
     "load_default", "load_model", "load_model_dir", "resolve_model_dir", "save_model",
 ]

@@ -288,6 +288,8 @@ class MLPBaseline(ShapeModel):
             self.head = nn.Linear(width, N_OUTPUTS)
             self._make_sigma_head(width)
         self.drop = nn.Identity()
+        if c.levels:
+            raise ValueError("ModelConfig.levels is for the TCN; the MLP stacks frames with history")
 
     def trunk(self, readings, valves, state=None):
         """Hidden features of every unit at every step, from the step (and its history) alone.

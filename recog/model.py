@@ -98,6 +98,10 @@ class ModelConfig:
     encoder : int
         LSTM only: width of a per-frame encoder (two GELU layers, applied to every frame before
         the LSTM: the MLP's per-frame capacity with memory on top); 0 (default): none.
+    levels : int
+        TCN only (:class:`recog.tcn.ShapeTCN`): residual blocks of causal convolutions of kernel 3
+        and dilation 1, 2, 4, ...: a receptive field of ``1 + 2 (2**levels - 1)`` frames.  0
+        (default) for the other kinds.
     """
 
     hidden_size: int = 64
@@ -109,6 +113,7 @@ class ModelConfig:
     sigma: bool = False
     history: int = 1
     encoder: int = 0
+    levels: int = 0
 
     def __post_init__(self) -> None:
         h = self.hidden_size
@@ -127,6 +132,10 @@ class ModelConfig:
         if isinstance(w, bool) or not isinstance(w, numbers.Integral) or not 0 <= int(w) <= 4096:
             raise ValueError(f"ModelConfig.encoder must be an integer in [0, 4096], got {w!r}")
         object.__setattr__(self, "encoder", int(w))
+        lv = self.levels
+        if isinstance(lv, bool) or not isinstance(lv, numbers.Integral) or not 0 <= int(lv) <= 10:
+            raise ValueError(f"ModelConfig.levels must be an integer in [0, 10], got {lv!r}")
+        object.__setattr__(self, "levels", int(lv))
         for name in ("neighbour_valves", "residual", "sigma"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"ModelConfig.{name} must be a bool, got {getattr(self, name)!r}")
@@ -150,7 +159,7 @@ class ModelConfig:
         """Plain JSON-ready dict of the fields (``sigma`` and ``history`` only where not default,
         so that checkpoints without them read as before)."""
         d = dataclasses.asdict(self)
-        for k, default in (("sigma", False), ("history", 1), ("encoder", 0)):
+        for k, default in (("sigma", False), ("history", 1), ("encoder", 0), ("levels", 0)):
             if d[k] == default:
                 del d[k]
         return d
@@ -472,6 +481,8 @@ class ShapeLSTM(ShapeModel):
             self._make_sigma_head(c.hidden_size)
         if c.history != 1:
             raise ValueError("ModelConfig.history is for the MLP; the LSTM takes one frame at a time")
+        if c.levels:
+            raise ValueError("ModelConfig.levels is for the TCN; the LSTM has none")
 
     def zero_state(self, batch: int, n_units: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Initial ``(h, c)``, each ``(num_layers, batch * n_units, hidden_size)`` zeros."""
@@ -788,7 +799,7 @@ def save_model(path_dir, model: ShapeModel, normalizer: Normalizer | None = None
     from safetensors.torch import save as st_save
 
     if not isinstance(model, ShapeModel) or not model.kind:
-        raise TypeError(f"model must be a ShapeLSTM or MLPBaseline, got {type(model).__name__}")
+        raise TypeError(f"model must be a ShapeModel of a registered kind (lstm, mlp, tcn), got {type(model).__name__}")
     if config is not None and config != model.config:
         raise ValueError(f"config {config} does not match the model's {model.config}")
     extra = {} if extra is None else extra
@@ -845,7 +856,7 @@ def load_model(path_dir) -> tuple[ShapeModel, dict[str, Any]]:
     """
     from safetensors.torch import load as st_load
 
-    from . import baselines  # noqa: F401  (registers the "mlp" kind)
+    from . import baselines, tcn  # noqa: F401  (register the "mlp" and "tcn" kinds)
 
     path = pathlib.Path(path_dir)
     meta_path, w_path = path / META_FILE, path / WEIGHTS_FILE

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from recog import (GeometricBaseline, MLPBaseline, MLPRecognizer, ModelConfig, ModelError, Normalizer, ShapeLSTM,
+from recog import (GeometricBaseline, MLPBaseline, MLPRecognizer, ModelConfig, ModelError, Normalizer, ShapeLSTM, ShapeTCN,
                    ShapeRecognizer, length_jacobian, load_model, save_model)
 from recog import bench
 from simdata import frames, t6
@@ -130,6 +130,7 @@ def test_neighbour_valve_features():
     lambda n: ShapeLSTM(ModelConfig(hidden_size=16, sigma=True), n, seed=3),
     lambda n: ShapeLSTM(ModelConfig(hidden_size=16, encoder=24, sigma=True), n, seed=3),
     lambda n: MLPBaseline(ModelConfig(hidden_size=16, history=4, sigma=True), n, seed=3),
+    lambda n: ShapeTCN(ModelConfig(hidden_size=16, levels=3, sigma=True), n, seed=3),
 ])
 def test_streaming_equals_batched(make, data):
     readings, valves, shapes = data
@@ -400,6 +401,7 @@ def test_shipped_default_model_recognises_a_fresh_crawl():
 @pytest.mark.parametrize("make", [
     lambda n: ShapeLSTM(ModelConfig(hidden_size=16, sigma=True), n, seed=3),
     lambda n: MLPBaseline(ModelConfig(hidden_size=16, history=3, sigma=True), n, seed=4),
+    lambda n: ShapeTCN(ModelConfig(hidden_size=16, levels=2, sigma=True), n, seed=4),
 ])
 def test_sigma_head_streams_saves_and_keeps_the_shapes_api(make, data, tmp_path):
     """The uncertainty head: forward still returns (shapes, state); the std comes from the
@@ -448,3 +450,28 @@ def test_shipped_model_stays_on_target_through_a_bend():
     assert 0.5 < np.mean(z < 1) < 0.85 and np.mean(z < 2) > 0.85, (np.mean(z < 1), np.mean(z < 2))
     mlp = recog.load_default_mlp()
     assert isinstance(mlp, MLPBaseline)
+
+
+def test_tcn_is_causal_and_sees_its_receptive_field(data):
+    """An input change at frame t moves the TCN's output from t on, never before, and not after
+    the receptive field has passed; the kinds refuse each other's depth settings."""
+    readings, valves, shapes = data
+    model = ShapeTCN(ModelConfig(hidden_size=16, levels=3), Normalizer.fit(readings, valves, shapes), seed=1).eval()
+    assert model.receptive_field == 1 + 2 * (1 + 2 + 4)
+    r = torch.as_tensor(readings[:1]).repeat(1, 2, 1, 1)  # 60 frames
+    v = torch.as_tensor(valves[:1]).repeat(1, 2, 1, 1)
+    r2 = r.clone()
+    r2[0, 20, 2, 5] += 0.004
+    with torch.no_grad():
+        a, _ = model(r, v)
+        b, _ = model(r2, v)
+    moved = (a - b).abs().amax(dim=(2, 3, 4))[0]
+    assert float(moved[:20].max()) == 0.0
+    assert float(moved[20]) > 0.0 and float(moved[20 + model.receptive_field - 1]) > 0.0
+    assert float(moved[20 + model.receptive_field:].max()) == 0.0
+    with pytest.raises(ValueError, match="levels"):
+        ShapeTCN(ModelConfig(hidden_size=16))
+    with pytest.raises(ValueError, match="levels"):
+        MLPBaseline(ModelConfig(hidden_size=16, levels=2))
+    with pytest.raises(ValueError, match="levels"):
+        ShapeLSTM(ModelConfig(hidden_size=16, levels=2))

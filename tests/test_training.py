@@ -92,9 +92,9 @@ def test_config_files_round_trip(tmp_path):
 
 
 def test_shipped_configs_load():
-    for name in ("recog_default.yaml", "mlp_default.yaml", "wmlp.yaml"):
+    for name in ("recog_default.yaml", "mlp_default.yaml", "wmlp.yaml", "tcn.yaml"):
         c = TrainConfig.from_file(ROOT / "configs" / name)
-        assert c.kind in ("lstm", "mlp")
+        assert c.kind in ("lstm", "mlp", "tcn")
 
 
 @pytest.mark.parametrize("text, field", [
@@ -102,7 +102,7 @@ def test_shipped_configs_load():
     ("betas: [0.9]", "betas"), ("device: tpu", "device"), ("model:\n  hidden_size: 0", "hidden_size"),
     ("model:\n  hiden_size: 8", "hiden_size"), ("learning_rate: 0.1", "learning_rate"), ("stride: 2.5", "stride"),
     ("random_starts: 3", "random_starts"), ("reading_noise: 0.3", "reading_noise"), ("lr: [", "cannot parse"),
-    ("select: val_loss", "select"),
+    ("select: val_loss", "select"), ("kind: tcn", "levels"), ("model:\n  levels: 3", "levels"),
 ])
 def test_bad_config_is_one_line_naming_the_field(tmp_path, text, field):
     p = tmp_path / "bad.yaml"
@@ -493,3 +493,17 @@ def test_uncertainty_covers_known_noise_at_the_nominal_rate():
     assert abs(np.mean(z < 1) - 0.683) < 0.05 and abs(np.mean(z < 2) - 0.954) < 0.03, (np.mean(z < 1), np.mean(z < 2))
     assert np.corrcoef(sig.numpy().ravel(), np.broadcast_to(true_mm, sig.shape).ravel())[0, 1] > 0.8
     assert fit_sigma_scale(np.abs(np.random.default_rng(1).standard_normal(20000)) * 3.0) == pytest.approx(3.0, rel=0.03)
+
+
+def test_tcn_trains_saves_and_loads(tiny, tmp_path):
+    """The temporal-convolution ablation goes through the same loop, checkpoint and loader."""
+    from recog import ShapeTCN, ShapeRecognizer, load_model
+
+    run = tmp_path / "tcn"
+    summary = train(cfg(tiny, kind="tcn", max_steps=6, burn_in=0, model={"hidden_size": 8, "levels": 2, "sigma": True}),
+                    run, progress=False)
+    assert summary["kind"] == "tcn" and summary["step"] == 6
+    model, meta = load_model(run / "model")
+    assert isinstance(model, ShapeTCN) and meta["config"]["levels"] == 2
+    shapes = ShapeRecognizer(model, n_units=5).predict(np.full((4, 5, 24), 0.08, np.float32), np.zeros((4, 5, 2), np.float32))
+    assert shapes.shape == (4, 5, 12, 3) and np.isfinite(shapes).all()

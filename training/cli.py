@@ -40,7 +40,7 @@ def train_parser() -> argparse.ArgumentParser:
 
     # TrainConfig's own fields: flags (and the defaults they show) come from the dataclass; None = not given
     add_arguments(p, TrainConfig, include=DIRECT_FIELDS, unset=True,
-                  help={"burn_in": "frames of each window left out of the loss", "kind": "lstm or mlp",
+                  help={"burn_in": "frames of each window left out of the loss", "kind": "lstm, mlp or tcn",
                         "threads": "torch threads (0: torch's default)", "num_workers": "threads reading episode files",
                         "device": "auto, cpu or cuda"})
     p.add_argument("--hidden", type=int, help="model.hidden_size")
@@ -50,6 +50,7 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--sigma", action=argparse.BooleanOptionalAction, default=None,
                    help="model.sigma: the per-node uncertainty head (Gaussian NLL, calibrated on val)")
     p.add_argument("--history", type=int, help="model.history: frames stacked as the MLP's input (window-MLP)")
+    p.add_argument("--levels", type=int, help="model.levels: the TCN's residual blocks (dilations 1, 2, 4, ...)")
     p.add_argument("--time-limit", type=float, dest="time_limit_s", help="stop after this many seconds of training")
     p.add_argument("--stop-after", type=int, help="stop after this step with a checkpoint (schedule unchanged)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -60,7 +61,7 @@ def train_parser() -> argparse.ArgumentParser:
 def config_from_args(args) -> TrainConfig:
     """The config of a command line: file (or the saved one on --resume, or defaults) + overrides."""
     model = {"hidden_size": args.hidden, "num_layers": args.layers, "neighbour_valves": args.neighbour_valves,
-             "sigma": args.sigma, "history": args.history}
+             "sigma": args.sigma, "history": args.history, "levels": args.levels}
     overrides = {"data": args.data, "time_limit_s": args.time_limit_s,
                  **{k: getattr(args, k) for k in DIRECT_FIELDS},
                  "model": {k: v for k, v in model.items() if v is not None} or None}

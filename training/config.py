@@ -21,7 +21,7 @@ from typing import Any
 from recog import ModelConfig
 from simdata.sensors import SENSOR_LEVELS
 
-KINDS = ("lstm", "mlp")
+KINDS = ("lstm", "mlp", "tcn")
 DEVICES = ("auto", "cpu", "cuda")
 LOSSES = ("normalised", "mm")
 SELECTS = ("mean_mm", "loss")
@@ -55,7 +55,8 @@ class TrainConfig:
         trained on together and their val splits validate together (same frame rate and unit
         count; each keeps its own split by world seed).  The CLI's ``--data`` overrides it.
     kind : str
-        ``"lstm"`` (:class:`recog.ShapeLSTM`) or ``"mlp"`` (:class:`recog.MLPBaseline`).
+        ``"lstm"`` (:class:`recog.ShapeLSTM`), ``"mlp"`` (:class:`recog.MLPBaseline`) or ``"tcn"``
+        (:class:`recog.ShapeTCN`, the temporal-convolution ablation).
     model : ModelConfig
         Sizes and switches of the model (hidden size, layers, ``neighbour_valves`` input option,
         dropout, residual decoding).  In a file: a mapping under ``model:``.
@@ -227,8 +228,13 @@ class TrainConfig:
             bad("sigma_detach", "true or false", self.sigma_detach)
         if self.kind == "mlp" and self.model.encoder:
             bad("model.encoder", "0 for the MLP (it is the LSTM's per-frame encoder)", self.model.encoder)
-        if self.kind == "lstm" and self.model.history != 1:
-            bad("model.history", "1 for the LSTM (a stack of past frames is the MLP's option)", self.model.history)
+        if self.kind != "mlp" and self.model.history != 1:
+            bad("model.history", f"1 for the {self.kind} (a stack of past frames is the MLP's option)", self.model.history)
+        if self.kind == "tcn" and self.model.encoder:
+            bad("model.encoder", "0 for the TCN (it is the LSTM's per-frame encoder)", self.model.encoder)
+        if (self.kind == "tcn") != (self.model.levels > 0):
+            bad("model.levels", ">= 1 for the TCN" if self.kind == "tcn" else f"0 for the {self.kind} (it is the TCN's depth)",
+                self.model.levels)
         if self.resample_sensor not in SENSOR_CHOICES:
             bad("resample_sensor", "'' (off) or one of clean, default, harsh", self.resample_sensor)
         if self.drift_start_s > 0 and not self.resample_sensor:

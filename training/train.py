@@ -39,7 +39,7 @@ from simdata.io import write_text_atomic
 import torch
 from torch import nn
 
-from recog import MLPBaseline, ShapeLSTM, ShapeModel, load_model, save_model
+from recog import MLPBaseline, ShapeLSTM, ShapeModel, ShapeTCN, load_model, save_model
 from simdata.dataset import Dataset
 
 from . import checkpoint as ckpt
@@ -119,7 +119,7 @@ def all_true(flag: bool, dist: Dist) -> bool:
 # ======================================================================= model, optimiser, schedule
 def build_model(config: TrainConfig, normalizer) -> ShapeModel:
     """The model of ``config.kind`` with the training-set normaliser, weights seeded by ``config.seed``."""
-    cls = ShapeLSTM if config.kind == "lstm" else MLPBaseline
+    cls = {"lstm": ShapeLSTM, "mlp": MLPBaseline, "tcn": ShapeTCN}[config.kind]
     return cls(config.model, normalizer, seed=config.seed)
 
 
