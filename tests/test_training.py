@@ -507,3 +507,16 @@ def test_tcn_trains_saves_and_loads(tiny, tmp_path):
     assert isinstance(model, ShapeTCN) and meta["config"]["levels"] == 2
     shapes = ShapeRecognizer(model, n_units=5).predict(np.full((4, 5, 24), 0.08, np.float32), np.zeros((4, 5, 2), np.float32))
     assert shapes.shape == (4, 5, 12, 3) and np.isfinite(shapes).all()
+
+
+def test_train_worlds_take_each_dataset_in_proportion():
+    from training.data import INDEX_OFFSET
+    from training.train import first_worlds
+
+    one = list(range(10))
+    assert first_worlds(one, 4) == [0, 1, 2, 3]
+    joined = list(range(6)) + [INDEX_OFFSET + i for i in range(3)]  # 6 + 3 episodes
+    keep = first_worlds(joined, 3)
+    assert keep == [0, 1, 6]  # 2 of the first dataset, 1 of the second, the first of each
+    assert first_worlds(joined, 9) == list(range(9))
+    assert len(first_worlds(joined, 5)) == 5

@@ -44,7 +44,7 @@ from simdata.dataset import Dataset
 
 from . import checkpoint as ckpt
 from .config import ConfigError, TrainConfig
-from .data import (SensorResampler, SplitData, Windows, WindowSampler, augment_noise, effective_window, fit_normalizer, gather,
+from .data import (INDEX_OFFSET, SensorResampler, SplitData, Windows, WindowSampler, augment_noise, effective_window, fit_normalizer, gather,
                    split_fingerprint, train_val_many)
 
 log = logging.getLogger(__name__)
@@ -114,6 +114,27 @@ def all_reduce_sum(values: list[float], dist: Dist) -> list[float]:
 def all_true(flag: bool, dist: Dist) -> bool:
     """True on every process iff ``flag`` is true on any (used to stop all ranks together)."""
     return all_reduce_sum([1.0 if flag else 0.0], dist)[0] > 0
+
+
+def first_worlds(indices, n: int) -> list[int]:
+    """Positions of the ``n`` training episodes ``train_worlds`` keeps: the first ones of each dataset,
+    in proportion to its share of the joined split (one dataset: simply the first ``n``; its
+    episodes are drawn at random, so they are a random subset of its worlds).
+
+    Parameters
+    ----------
+    indices : (E,) int
+        Episode indices of the joined split (dataset ``d`` offset by ``training.data.INDEX_OFFSET``).
+    n : int
+        Episodes to keep, ``1 <= n <= E``.
+    """
+    which = np.asarray(indices, dtype=np.int64) // INDEX_OFFSET
+    sets = [np.flatnonzero(which == d) for d in np.unique(which)]
+    share = np.array([len(p) for p in sets], dtype=float) * n / len(which)
+    take = np.floor(share).astype(int)
+    for d in np.argsort(-(share - take), kind="stable")[: n - int(take.sum())]:  # largest remainders
+        take[d] += 1
+    return sorted(int(e) for p, k in zip(sets, take) for e in p[:k])
 
 
 # ======================================================================= model, optimiser, schedule
@@ -555,8 +576,8 @@ def _train(config: TrainConfig, run: pathlib.Path, dist: Dist, resume: bool, sto
     train_set, val_set = train_val_many(dss, num_workers=config.num_workers, with_lengths=bool(config.resample_sensor),
                                         progress=progress and dist.is_main)
     if config.train_worlds and config.train_worlds < train_set.n_episodes:
-        log.info("using the first %d of %d training episodes (train_worlds)", config.train_worlds, train_set.n_episodes)
-        train_set = train_set.subset(list(range(config.train_worlds)), "train")
+        log.info("using %d of %d training episodes (train_worlds)", config.train_worlds, train_set.n_episodes)
+        train_set = train_set.subset(first_worlds(train_set.indices, config.train_worlds), "train")
     resampler = (SensorResampler(train_set, config.resample_sensor, ds.rate_hz, config.seed, config.resample_every,
                                  drift_start_s=config.drift_start_s)
                  if config.resample_sensor else None)
