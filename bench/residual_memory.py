@@ -111,6 +111,7 @@ def main(argv=None) -> int:
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--save", type=pathlib.Path, default=None, help="write the corrector's weights here (safetensors)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     torch.manual_seed(args.seed)
@@ -159,6 +160,12 @@ def main(argv=None) -> int:
                      "mlp_mean_mm": round(float(e0.mean()), 4), "mlp_p95_mm": round(float(np.percentile(e0, 95)), 3)}
         print(f"{name}: corrected {ec.mean():.3f} / {np.percentile(ec, 95):.2f} mm, MLP {e0.mean():.3f} / "
               f"{np.percentile(e0, 95):.2f} mm (mean / p95)")
+    if args.save is not None:
+        from safetensors.torch import save_file
+
+        args.save.parent.mkdir(parents=True, exist_ok=True)
+        save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(args.save),
+                  metadata={k: str(v) for k, v in out.items() if not isinstance(v, dict)})
     print(json.dumps(out))
     return 0
 
