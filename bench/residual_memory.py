@@ -35,12 +35,12 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import recog  # noqa: E402
-from recog.tcn import _Block  # noqa: E402
+from recog.tcn import CausalBlock  # noqa: E402
 from training.data import join_splits, load_split  # noqa: E402
 
 
 class _FrameBlock(nn.Module):
-    """A :class:`recog.tcn._Block` with kernel 1: the same depth and nonlinearity, no history."""
+    """A :class:`recog.tcn.CausalBlock` with kernel 1: the same depth and nonlinearity, no history."""
 
     def __init__(self, width: int):
         super().__init__()
@@ -56,7 +56,7 @@ class Corrector(nn.Module):
     def __init__(self, n_in: int, width: int, levels: int, memory: bool):
         super().__init__()
         self.inp = nn.Linear(n_in, width)
-        self.blocks = nn.ModuleList(_Block(width, 2 ** i, 0.0) if memory else _FrameBlock(width) for i in range(levels))
+        self.blocks = nn.ModuleList(CausalBlock(width, 2 ** i, 0.0) if memory else _FrameBlock(width) for i in range(levels))
         self.head = nn.Linear(width, 36)
         nn.init.zeros_(self.head.weight)
         nn.init.zeros_(self.head.bias)

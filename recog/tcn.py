@@ -20,7 +20,7 @@ KERNEL = 3
 """Taps of every causal convolution."""
 
 
-class _Block(nn.Module):
+class CausalBlock(nn.Module):
     """x + pointwise(GELU(causal dilated conv(GELU(x)))): one residual level."""
 
     def __init__(self, width: int, dilation: int, dropout: float):
@@ -67,7 +67,7 @@ class ShapeTCN(ShapeModel):
             raise ValueError("ModelConfig.history and encoder are for the MLP and the LSTM; the TCN has levels")
         with _seeded(seed):
             self.inp = nn.Linear(c.n_inputs, c.hidden_size)
-            self.blocks = nn.ModuleList(_Block(c.hidden_size, 2 ** i, c.dropout) for i in range(c.levels))
+            self.blocks = nn.ModuleList(CausalBlock(c.hidden_size, 2 ** i, c.dropout) for i in range(c.levels))
             self.out_act = nn.GELU()
             self.drop = nn.Dropout(c.dropout)
             self.head = nn.Linear(c.hidden_size, N_OUTPUTS)
@@ -105,4 +105,4 @@ class ShapeTCN(ShapeModel):
         return y, new_state
 
 
-__all__ = ["ShapeTCN", "KERNEL"]
+__all__ = ["ShapeTCN", "CausalBlock", "KERNEL"]
