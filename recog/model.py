@@ -774,6 +774,21 @@ def _atomic_write(path: pathlib.Path, data: bytes) -> None:
             tmp.unlink()
 
 
+def model_class(kind: str) -> type[ShapeModel]:
+    """The :class:`ShapeModel` subclass registered for ``kind`` (``lstm``, ``mlp``, ``tcn``).
+
+    Raises
+    ------
+    KeyError
+        An unknown kind (the message lists the known ones).
+    """
+    from . import baselines, tcn  # noqa: F401  (register the "mlp" and "tcn" kinds)
+
+    if not isinstance(kind, str) or kind not in _KINDS:
+        raise KeyError(f"unknown model kind {kind!r}, expected one of {sorted(_KINDS)}")
+    return _KINDS[kind]
+
+
 def save_model(path_dir, model: ShapeModel, normalizer: Normalizer | None = None,
                config: ModelConfig | None = None, extra: dict | None = None) -> pathlib.Path:
     """Write a checkpoint directory: ``model.safetensors`` (weights + normaliser) and ``model.json``.
@@ -842,8 +857,8 @@ def load_model(path_dir) -> tuple[ShapeModel, dict[str, Any]]:
     Returns
     -------
     model : ShapeModel
-        A :class:`ShapeLSTM` or :class:`recog.baselines.MLPBaseline` (``kind`` in model.json), in
-        eval mode, on the CPU.
+        The :func:`model_class` of ``kind`` in model.json (:class:`ShapeLSTM`,
+        :class:`recog.baselines.MLPBaseline` or :class:`recog.tcn.ShapeTCN`), in eval mode, on the CPU.
     metadata : dict
         The parsed ``model.json`` (``format``, ``format_version``, ``kind``, ``config``,
         ``weights_sha256``, ``torch_version``, ``extra``).
@@ -855,8 +870,6 @@ def load_model(path_dir) -> tuple[ShapeModel, dict[str, Any]]:
         that do not match the config; the message is one line naming the file.
     """
     from safetensors.torch import load as st_load
-
-    from . import baselines, tcn  # noqa: F401  (register the "mlp" and "tcn" kinds)
 
     path = pathlib.Path(path_dir)
     meta_path, w_path = path / META_FILE, path / WEIGHTS_FILE
@@ -871,8 +884,10 @@ def load_model(path_dir) -> tuple[ShapeModel, dict[str, Any]]:
     if isinstance(version, bool) or version != FORMAT_VERSION:
         raise ModelError(f"{meta_path}: format_version {version!r} is not supported (this code reads {FORMAT_VERSION})")
     kind = meta.get("kind")
-    if kind not in _KINDS:
-        raise ModelError(f"{meta_path}: unknown model kind {kind!r}, expected one of {sorted(_KINDS)}")
+    try:
+        cls = model_class(kind)
+    except KeyError as exc:
+        raise ModelError(f"{meta_path}: {exc.args[0]}") from None
     try:
         config = ModelConfig.from_dict(meta.get("config"))
     except (TypeError, ValueError) as exc:
@@ -888,7 +903,7 @@ def load_model(path_dir) -> tuple[ShapeModel, dict[str, Any]]:
     except Exception as exc:  # safetensors raises its own error types for malformed files
         raise ModelError(f"{w_path}: not a readable safetensors file ({_one_line(exc)})") from None
 
-    model = _KINDS[kind](config)
+    model = cls(config)
     expected = model.state_dict()
     missing = sorted(set(expected) - set(tensors))
     unexpected = sorted(set(tensors) - set(expected))

@@ -230,7 +230,7 @@ def test_corrupt_weights_raise_model_error(tmp_path):
 @pytest.mark.parametrize("edit, fragment", [
     (lambda m: m.update(format_version=2), "format_version 2"),
     (lambda m: m.update(format="something-else"), "format"),
-    (lambda m: m.update(kind="transformer"), "kind"),
+    (lambda m: m.update(kind="transformer"), "kind"), (lambda m: m.update(kind=["lstm"]), "kind"),
     (lambda m: m["config"].update(hidden_size=32), "shape"),
     (lambda m: m["config"].update(num_layers=2), "missing"),
     (lambda m: m["config"].update(hidden_size=-1), "bad config"),

@@ -1,4 +1,4 @@
-"""Train a shape recogniser (ShapeLSTM or the MLP baseline) on a simdata dataset.
+"""Train a shape recogniser (ShapeLSTM, the MLP baseline or the TCN ablation) on a simdata dataset.
 
     recog-train --data DIR --out RUN [--config FILE] [--resume] [--kind lstm|mlp] [--max-steps N] ...
     torchrun --nproc_per_node=2 --standalone -m training.train --data DIR --out RUN ...   (DDP)
@@ -39,7 +39,8 @@ from simdata.io import write_text_atomic
 import torch
 from torch import nn
 
-from recog import MLPBaseline, ShapeLSTM, ShapeModel, ShapeTCN, load_model, save_model
+from recog import ShapeModel, load_model, save_model
+from recog.model import model_class
 from simdata.dataset import Dataset
 
 from . import checkpoint as ckpt
@@ -140,8 +141,7 @@ def first_worlds(indices, n: int) -> list[int]:
 # ======================================================================= model, optimiser, schedule
 def build_model(config: TrainConfig, normalizer) -> ShapeModel:
     """The model of ``config.kind`` with the training-set normaliser, weights seeded by ``config.seed``."""
-    cls = {"lstm": ShapeLSTM, "mlp": MLPBaseline, "tcn": ShapeTCN}[config.kind]
-    return cls(config.model, normalizer, seed=config.seed)
+    return model_class(config.kind)(config.model, normalizer, seed=config.seed)
 
 
 def build_optimizer(model: nn.Module, config: TrainConfig) -> torch.optim.AdamW:
