@@ -259,6 +259,26 @@ def test_several_datasets_train_together_and_must_agree(tiny, tiny_noval, tmp_pa
         TrainConfig(data=[])
 
 
+def test_joined_datasets_may_not_share_a_world_across_splits(tiny, tmp_path):
+    """A test world of one dataset that is a training world of another is a leak: one line names both."""
+    import shutil
+
+    from simdata.dataset import DatasetError
+
+    twin = tmp_path / "twin"
+    shutil.copytree(tiny, twin)
+    info = json.loads((twin / "info.json").read_text())
+    test_seed = next(e["world_seed"] for e in info["episodes"] if e["split"] == "test")
+    for e in info["episodes"]:  # the twin trains on the world that `tiny` tests on
+        e["split"] = "train" if e["world_seed"] == test_seed else e["split"]
+    info["splits"] = {s: sorted({e["world_seed"] for e in info["episodes"] if e["split"] == s})
+                      for s in ("train", "val", "test")}
+    (twin / "info.json").write_text(json.dumps(info))
+    tdata.check_disjoint([tiny, tiny])  # the same dataset twice shares worlds only within a split
+    with pytest.raises(DatasetError, match=rf"split leak across datasets: .* seed {test_seed} .*'test'.*'train'"):
+        tdata.train_val_many([tiny, twin])
+
+
 # ------------------------------------------------------------------------------------------ training
 def test_tiny_training_lowers_val_loss(lstm_run):
     run, summary = lstm_run

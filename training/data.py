@@ -251,8 +251,32 @@ def join_splits(splits: list[SplitData], name: str | None = None) -> SplitData:
     return _concat(parts, indices, worlds, name if name is not None else " + ".join(sorted({s.name for s in splits})))
 
 
+def check_disjoint(roots) -> None:
+    """Refuse datasets whose splits share a world: a val or test world of one may not be another's train world.
+
+    Each dataset keeps its own splits disjoint (``simdata inspect``); joined, they must stay so.
+    Worlds are compared by name and world seed from ``info.json`` (no episode file is opened).
+
+    Raises
+    ------
+    DatasetError
+        One line naming the world, its seed and the two datasets and splits.
+    """
+    owner: dict[tuple, tuple[str, str]] = {}
+    for r in roots:
+        ds = r if isinstance(r, Dataset) else Dataset(r)
+        for e in ds.episodes():
+            key = (e["world"], int(e["world_seed"]))
+            prev = owner.setdefault(key, (str(ds.root), e["split"]))
+            if prev[1] != e["split"]:
+                raise DatasetError(f"split leak across datasets: world {key[0]!r} seed {key[1]} is in the "
+                                   f"{prev[1]!r} split of {prev[0]} and the {e['split']!r} split of {ds.root}")
+
+
 def train_val_many(roots, **kw) -> tuple[SplitData, SplitData]:
-    """:func:`train_val` of each dataset in ``roots``, joined (:func:`join_splits`)."""
+    """:func:`train_val` of each dataset in ``roots``, joined (:func:`join_splits`); :func:`check_disjoint` first."""
+    if len(roots) > 1:
+        check_disjoint(roots)
     pairs = [train_val(r, **kw) for r in roots]
     return join_splits([p[0] for p in pairs], "train"), join_splits([p[1] for p in pairs])
 
