@@ -642,8 +642,11 @@ class Robot:
             self._hold_spin()
         self._spin_count += 1
         mujoco.mj_step(self.model, self.data, nstep=k)
-        imu = self._views["imu"]
-        self._imu_sum += self.data.sensordata[self._imu_adr] if imu is None else imu  # one internal sample per period
+        imu = self._views["imu"]  # one internal sample per period
+        if imu is None:
+            self._imu_sum += self.data.sensordata[self._imu_adr]
+        else:
+            mujoco.mju_addTo(self._imu_sum, imu)  # a C call: after mj_step a numpy ufunc costs a few us
         self._imu_n += 1
 
     def imu(self) -> tuple[np.ndarray, np.ndarray]:
@@ -700,6 +703,24 @@ class Robot:
             if ahead is not None and len(ahead):
                 v = np.concatenate([v, np.clip(np.asarray(ahead, dtype=float).reshape(-1, *v.shape[1:]), 0.0, 1.0)])
             plan = self._plan = self._make_plan(v)
+        self._run_plan(plan, k)
+
+    def continue_plan(self, plan: "_Plan", k: int) -> bool:
+        """Run the next ``k`` periods of ``plan`` if it is still this robot's plan and holds them.
+
+        What :meth:`run` does when called with the commands ``plan`` already holds (the
+        continuation of an ``ahead`` it was given), without comparing them: for a caller that
+        knows it is continuing its own lookahead (``Simulation.advance``).  Returns ``False``,
+        running nothing, where ``plan`` is not the current plan, is too short, or the pressure
+        was set since it was made.
+        """
+        if plan is None or plan is not self._plan or plan.pos + k > len(plan.valves) or plan.start is not self.pressure or k < 1:
+            return False
+        self._run_plan(plan, k)
+        return True
+
+    def _run_plan(self, plan: "_Plan", k: int) -> None:
+        """Periods ``plan.pos .. plan.pos + k - 1`` of ``plan``: gain rows, then each period's steps."""
         rows, substeps, gain = plan.rows, self._substeps, self._views["gain"]
         prm, act = self.model.actuator_gainprm, self._mus_slice
         for i in range(plan.pos, plan.pos + k):

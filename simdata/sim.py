@@ -183,8 +183,12 @@ class Simulation:
         fid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
         if fid >= 0:
             self.is_floor[fid] = True
+        self.is_wall = (~self.is_floor).astype(float)  # 1.0 / 0.0 per geom: a product masks the floor out
         self._free_adr = m.jnt_qposadr[np.flatnonzero(m.jnt_type == mujoco.mjtJoint.mjJNT_FREE)]
         self._clearance_points = self._geom_samples()
+        self._root_of_body = m.body_rootid.copy()
+        self._unit_range = np.arange(config.n_units)
+        self._state_key, self._state = None, None  # see _contact_state
         self._ahead = None  # (schedule, period start times, valve commands) of a batch schedule, see advance
         self.t0 = self.data.time  # so that a divergence while settling reports its time
         self._settle(settle, candidates)
@@ -328,12 +332,14 @@ class Simulation:
         if batch is None:
             self.robot.run([self.schedule(x) for x in times])
         else:
-            la = self._ahead  # (schedule, times, commands) still ahead
+            la = self._ahead  # (schedule, times, commands, the robot's plan of them) still ahead
             if la is None or la[0] is not self.schedule or la[1][:n] != times:
                 t_la = self._period_times(max(n, int(round(LOOKAHEAD / (self._substeps * self.model.opt.timestep)))))
-                la = (self.schedule, t_la, batch(t_la))
-            self.robot.run(la[2][:n], ahead=la[2][n:])
-            self._ahead = (la[0], la[1][n:], la[2][n:])
+                la = (self.schedule, t_la, batch(t_la), None)
+            # the robot planned exactly these commands with the last call: continue without comparing
+            if not self.robot.continue_plan(la[3], n):
+                self.robot.run(la[2][:n], ahead=la[2][n:])
+            self._ahead = (la[0], la[1][n:], la[2][n:], self.robot._plan)
         self.check()
 
     def _period_times(self, n: int) -> list:
@@ -352,71 +358,121 @@ class Simulation:
         d = self.data
         reason = None
         counts = d.warning.number  # one array read: iterating the structs costs ~70 us
-        warned = [mujoco.mjtWarning(i).name for i in np.flatnonzero(counts)] if counts.any() else []
-        speed = float(np.max(np.abs(d.qvel)))
-        if warned:
-            reason = "MuJoCo warning " + ", ".join(warned)
-        # one reduction each: a NaN or inf anywhere makes the sum and the max non-finite
-        elif not (math.isfinite(float(np.sum(d.qpos))) and math.isfinite(speed)):
+        # MuJoCo C calls, no numpy: a NaN or inf anywhere makes the norm non-finite, and the
+        # L2 norm bounds the largest speed (linear and angular alike: be generous)
+        speed = mujoco.mju_norm(d.qvel)
+        if counts.any():
+            reason = "MuJoCo warning " + ", ".join(mujoco.mjtWarning(i).name for i in np.flatnonzero(counts))
+        elif not (math.isfinite(mujoco.mju_norm(d.qpos)) and math.isfinite(speed)):
             reason = "non-finite state (NaN/inf)"
-        elif speed > MAX_SPEED / 0.01:  # angular velocities count too: be generous
+        elif speed > MAX_SPEED / 0.01:
             reason = f"speed above {MAX_SPEED} m/s"
         elif self.sanity:
-            pen, force = self.sanity_figures()
-            k = int(np.argmax(force))
+            state = self._contact_state()
+            pen, force = state["sanity_penetration"], state["sanity_force"]
             if pen > MAX_PENETRATION:
                 reason = (f"physically implausible contact: a robot geom is {1000 * pen:.1f} mm inside a wall "
                           f"(bound {1000 * MAX_PENETRATION:.0f} mm)")
-            elif force[k] > MAX_UNIT_FORCE:
+            elif force.max() > MAX_UNIT_FORCE:
+                k = int(np.argmax(force))
                 reason = (f"physically implausible contact: unit {k} is pressed by {force[k]:.0f} N "
                           f"(bound {MAX_UNIT_FORCE:.0f} N per unit)")
         if reason:
             raise SimulationDiverged(f"simulation diverged in {self.label} at t = {self.time:.3f} s: {reason}")
 
-    def _contact_table(self) -> dict:
-        """Robot-world contacts now, read from MuJoCo once per state (cached until the time moves).
+    def _contact_state(self) -> dict:
+        """Robot-world contacts now and their per-unit figures, read from MuJoCo once per state.
+
+        :meth:`check` (every frame), :meth:`contact_truth`, :meth:`contacts` and
+        :meth:`gripping_units` all read this one table, cached until the state moves (the time,
+        the contact count or their distances change: a rigid move at the same time changes the
+        distances).  Python after ``mj_step`` runs on cold caches (each numpy call costs 1-3 us
+        there), so it is built in as few array operations as the figures allow.
 
         Returns
         -------
         dict
-            ``pos`` (c, 3), ``normal`` (c, 3) from the wall into the robot, ``force`` (c,) normal
-            force (elliptic cones: the first row of each contact), ``dist`` (c,), ``unit`` (c,),
-            ``node`` (c,), ``body`` (c,) robot body, ``geom`` (c,) world geom, ``floor`` (c,) bool.
+            Per contact (c = robot-world contacts): ``pos`` (c, 3), ``normal`` (c, 3) from the
+            wall into the robot, ``force`` (c,) normal force (elliptic cones: the first row of
+            each contact), ``dist`` (c,), ``unit`` (c,), ``node`` (c,), ``body`` (c,) robot
+            body, ``geom`` (c,) world geom, ``floor`` (c,) bool.  Per unit (U,):
+            ``sanity_force`` (walls and floor), ``unit_force``, ``bilateral``, ``pad_slip``,
+            ``penetration`` (walls only, see :meth:`contact_truth`); ``sanity_penetration``
+            float (walls and floor).
         """
         d = self.data
-        n = d.ncon
         con = d.contact
         dist = con.dist  # (n,)
-        # the same state as last time (a rigid move at the same time changes the contact distances)
+        n = len(dist)
         key = (d.time, n, float(dist.sum()) if n else 0.0)
-        if getattr(self, "_table_key", None) == key:
-            return self._table
-        U_geom = self.unit_of_geom
+        if self._state_key == key:
+            return self._state
+        U = self.config.n_units
+        state = None
         if n:
             geom = con.geom
-            u = U_geom[geom]
-            robot0 = u[:, 0] >= 0
-            keep = np.flatnonzero(robot0 ^ (u[:, 1] >= 0))  # exactly one side is the robot
-        else:
-            keep = ()
-        if len(keep):
-            side0 = robot0[keep]  # the robot is geom 0 of the contact (its normal points into the world)
-            g = geom[keep]
-            rg, wg = np.where(side0, g[:, 0], g[:, 1]), np.where(side0, g[:, 1], g[:, 0])
-            addr = con.efc_address[keep]
-            normal = con.frame[keep, :3]
-            normal[side0] *= -1.0
-            force = d.efc_force[np.maximum(addr, 0)]
-            force[addr < 0] = 0.0
-            table = {"pos": con.pos[keep], "normal": normal, "force": np.maximum(force, 0.0),
-                     "dist": dist[keep], "unit": U_geom[rg], "node": self.node_of_geom[rg],
-                     "body": self.model.geom_bodyid[rg], "geom": wg, "floor": self.is_floor[wg]}
-        else:
+            u = self.unit_of_geom[geom]
+            r0 = u[:, 0] >= 0
+            keep = r0 ^ (u[:, 1] >= 0)  # exactly one side is the robot
+            if keep.all():
+                idx = slice(None)
+            else:
+                idx = np.flatnonzero(keep)
+                geom, u, r0, dist = geom[idx], u[idx], r0[idx], dist[idx]
+            if len(dist):
+                state = self._unit_figures(con, idx, geom, u, r0, dist)
+        if state is None:
             e = np.zeros(0, dtype=np.int64)
-            table = {"pos": np.zeros((0, 3)), "normal": np.zeros((0, 3)), "force": np.zeros(0), "dist": np.zeros(0),
-                     "unit": e, "node": e.copy(), "body": e.copy(), "geom": e.copy(), "floor": np.zeros(0, bool)}
-        self._table_key, self._table = key, table
-        return table
+            z = np.zeros(U)
+            state = {"pos": np.zeros((0, 3)), "normal": np.zeros((0, 3)), "force": np.zeros(0), "dist": np.zeros(0),
+                     "unit": e, "node": e.copy(), "body": e.copy(), "geom": e.copy(), "floor": np.zeros(0, bool),
+                     "sanity_force": z, "sanity_penetration": 0.0, "unit_force": z, "bilateral": np.zeros(U, bool),
+                     "pad_slip": z, "penetration": z}
+        self._state_key, self._state = key, state
+        return state
+
+    def _unit_figures(self, con, idx, geom, u, r0, dist) -> dict:
+        """The table of :meth:`_contact_state` for robot-world contacts ``idx`` of ``con`` (none empty)."""
+        d, U = self.data, self.config.n_units
+        normal = con.frame[idx, :3]  # from geom 0 to geom 1
+        if r0.all():  # the usual order (the robot is geom 0): no per-contact selection
+            rg, wg, unit = geom[:, 0], geom[:, 1], u[:, 0]
+            normal = -normal
+        elif not r0.any():
+            rg, wg, unit = geom[:, 1], geom[:, 0], u[:, 1]
+        else:
+            rg, wg, unit = np.where(r0, geom[:, 0], geom[:, 1]), np.where(r0, geom[:, 1], geom[:, 0]), np.where(r0, u[:, 0], u[:, 1])
+            normal *= np.where(r0, -1.0, 1.0)[:, None]
+        addr = con.efc_address[idx]
+        force = d.efc_force[addr]
+        if addr.min() < 0:  # a contact without constraint rows carries no force
+            force[addr < 0] = 0.0
+        np.maximum(force, 0.0, out=force)
+        pos = con.pos[idx]
+        floor = self.is_floor[wg]
+        body = self.model.geom_bodyid[rg]
+        fw = force * self.is_wall[wg]  # wall contacts only for the labels
+        # velocity of the robot's material point at the contact (the walls are static): cvel is
+        # [rot, lin] in world axes at the subtree centre of mass of the body's root (what
+        # mj_objectVelocity shifts from); shift it to the contact point, keep its tangential part
+        v = d.cvel[body]
+        r = pos - d.subtree_com[self._root_of_body[body]]
+        lin = v[:, 3:] + (v[:, _YZX] * r[:, _ZXY] - v[:, _ZXY] * r[:, _YZX])  # + w x r (w = v[:, :3])
+        vn = np.einsum("ij,ij->i", lin, normal)
+        slip = np.sqrt(np.maximum(np.einsum("ij,ij->i", lin, lin) - vn * vn, 0.0))
+        # per unit: one (U, c) table of the contacts each unit owns
+        own = unit == self._unit_range[:, None]
+        sanity_force = own @ force
+        unit_force = own @ fw
+        depth = own * -dist  # zero where the unit has no contact: penetration is at least 0
+        wall_depth = depth * self.is_wall[wg]
+        return {"pos": pos, "normal": normal, "force": force, "dist": dist, "unit": unit,
+                "node": self.node_of_geom[rg], "body": body, "geom": wg, "floor": floor,
+                "sanity_force": sanity_force, "sanity_penetration": max(0.0, float(depth.max())),
+                "unit_force": unit_force,
+                "pad_slip": np.divide(own @ (fw * slip), unit_force, out=np.zeros(U), where=unit_force > 0),
+                "penetration": np.maximum(wall_depth.max(axis=1), 0.0),
+                "bilateral": _pressed_from_opposite_sides(unit, normal, fw, CONTACT_FORCE, U)}
 
     def sanity_figures(self) -> tuple[float, np.ndarray]:
         """The physical-sanity figures now.
@@ -428,11 +484,8 @@ class Simulation:
         unit_force : (n_units,) float
             Summed normal force of the world (walls and floor) on each unit, N.
         """
-        c = self._contact_table()
-        U = self.config.n_units
-        if len(c["force"]) == 0:
-            return 0.0, np.zeros(U)
-        return float(max(0.0, -c["dist"].min())), np.bincount(c["unit"], weights=c["force"], minlength=U)
+        c = self._contact_state()
+        return c["sanity_penetration"], c["sanity_force"].copy()
 
     def contact_truth(self) -> dict:
         """Per-unit contact labels now (walls only: floor contacts are left out).
@@ -447,33 +500,8 @@ class Simulation:
             contacts, weighted by their normal forces (0 where the unit touches no wall);
             ``penetration`` float, m: its deepest wall penetration (0 if none).
         """
-        m, d = self.model, self.data
-        U = self.config.n_units
-        out = {"unit_force": np.zeros(U), "bilateral": np.zeros(U, dtype=bool), "pad_slip": np.zeros(U),
-               "penetration": np.zeros(U)}
-        c = self._contact_table()
-        floor = c["floor"]
-        if floor.all():  # no contact, or floor contacts only
-            return out
-        if floor.any():
-            wall = ~floor
-            f, unit, normal, pos, body, dist = (c[k][wall] for k in ("force", "unit", "normal", "pos", "body", "dist"))
-        else:  # tubes have no floor: every contact is a wall contact
-            f, unit, normal, pos, body, dist = (c[k] for k in ("force", "unit", "normal", "pos", "body", "dist"))
-        # velocity of the robot's material point at the contact (the walls are static): cvel is
-        # [rot, lin] in world axes at the subtree centre of mass of the body's root (what
-        # mj_objectVelocity shifts from); shift it to the contact point
-        v = d.cvel[body]
-        w, r = v[:, :3], pos - d.subtree_com[m.body_rootid[body]]
-        lin = v[:, 3:] + (w[:, _YZX] * r[:, _ZXY] - w[:, _ZXY] * r[:, _YZX])  # + w x r
-        vt = lin - np.sum(lin * normal, axis=1, keepdims=True) * normal
-        slip = np.sqrt(np.sum(vt * vt, axis=1))
-        out["unit_force"] = np.bincount(unit, weights=f, minlength=U)
-        wsum = np.bincount(unit, weights=f * slip, minlength=U)
-        out["pad_slip"] = np.divide(wsum, out["unit_force"], out=np.zeros(U), where=out["unit_force"] > 0)
-        np.maximum.at(out["penetration"], unit, -dist)
-        out["bilateral"] = _pressed_from_opposite_sides(unit, normal, f, CONTACT_FORCE, U)
-        return out
+        c = self._contact_state()
+        return {k: c[k].copy() for k in ("unit_force", "bilateral", "pad_slip", "penetration")}
 
     # -- observations ------------------------------------------------------------------------
 
@@ -516,7 +544,7 @@ class Simulation:
             ``force`` (c,) float N (normal force), ``unit`` (c,) int, ``node`` (c,) int (-1: rod),
             ``geom`` (c,) int (the world geom).
         """
-        c = self._contact_table()
+        c = self._contact_state()
         return {k: c[k].copy() for k in ("pos", "normal", "force", "unit", "node", "geom")}
 
     def gripping_units(self, min_force: float = 0.01) -> np.ndarray:
@@ -526,7 +554,7 @@ class Simulation:
         than 120 degrees apart (the wall pushes it from opposite sides).  Floor contacts alone do
         not count.
         """
-        c = self._contact_table()
+        c = self._contact_state()
         return _pressed_from_opposite_sides(c["unit"], c["normal"], c["force"], min_force, self.config.n_units)
 
 

@@ -44,6 +44,20 @@ def test_divergence_names_world_and_seed():
         sim.advance(0.05)
 
 
+def test_check_names_non_finite_state_and_absurd_speed():
+    """The per-frame check (MuJoCo norms, no numpy) catches a NaN in either vector and a blown-up speed."""
+    sim = Simulation(worlds.make_world("walls", seed=0), WAVE, settle=0.2)
+    sim.check()
+    q = sim.data.qpos[3]
+    sim.data.qpos[3] = np.inf
+    with pytest.raises(SimulationDiverged, match="non-finite state"):
+        sim.check()
+    sim.data.qpos[3] = q
+    sim.data.qvel[7] = 5e3
+    with pytest.raises(SimulationDiverged, match="speed above"):
+        sim.check()
+
+
 def test_contacts_and_grip_between_walls():
     sim = Simulation(worlds.make_world("walls", seed=0, spacing=0.20), WAVE, settle=0.5)
     sim.advance(0.5)
