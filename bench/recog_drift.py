@@ -3,9 +3,17 @@
     .venv/bin/python bench/recog_drift.py --data /work/data/rec2_v1 [--split test] MODEL [MODEL ...]
 
 For every model (run or model directory), the mean node error (mm) over all frames of the split
-in the bins 0-10, 10-30 and 30-60 s since the episode start and overall, with the recorded
+in the bins 0-10, 10-30, 30-60, 60-120 and 120-300 s since the episode start (empty bins of
+shorter episodes are null) and overall, with the recorded
 readings and with readings re-made from the true lengths at the ``clean`` sensor level (no noise,
 hysteresis or drift).  Prints one JSON line per model and level.
+
+``--components`` also re-makes the readings from the true lengths with one effect of the default
+sensor at a time (white noise, hysteresis, drift, quantisation) and with the default less one
+of them, so the error each effect costs is the difference to ``clean`` (or to ``default``):
+what a model with memory could at most win back by compensating it.
+
+    .venv/bin/python bench/recog_drift.py --data /work/data/rec9_long6 --components recog/default_mlp
 """
 
 from __future__ import annotations
@@ -24,15 +32,37 @@ sys.path.insert(0, str(ROOT))
 from recog import load_model_dir  # noqa: E402
 from simdata.dataset import Dataset  # noqa: E402
 from training.data import load_split  # noqa: E402
+from simdata.sensors import SensorModel  # noqa: E402
 from training.evaluate import node_errors_mm, predict_split, readings_at_level  # noqa: E402
 
-BINS = ((0, 10), (10, 30), (30, 60))
+BINS = ((0, 10), (10, 30), (30, 60), (60, 120), (120, 300))
+
+
+#: One effect of the default sensor at a time, and the default less one (``--components``).
+_OFF = {"noise": 0.0, "hysteresis": 0.0, "drift_per_minute": 0.0, "bits": 0}
+COMPONENTS = {"default": SensorModel(),
+              **{f"{k} only": SensorModel(**{o: v for o, v in _OFF.items() if o != k}) for k in _OFF},
+              **{f"no {k}": SensorModel(**{k: v}) for k, v in _OFF.items()}}
+
+
+def _remade(sp, model: SensorModel, rate: float, seed: int = 0) -> np.ndarray:
+    """Readings re-made from the split's true lengths with ``model`` (seeded per episode), float32."""
+    out = np.empty_like(sp.lengths)
+    for e in range(sp.n_episodes):
+        s = slice(int(sp.starts[e]), int(sp.starts[e + 1]))
+        out[s] = model.apply(sp.lengths[s], rate, np.random.default_rng([seed, int(sp.indices[e])]))
+    return out.astype(np.float32)
+
+
+def _mean(x: np.ndarray) -> float | None:
+    return float(x.mean()) if len(x) else None
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True)
     p.add_argument("--split", default="test")
+    p.add_argument("--components", action="store_true", help="also one sensor effect at a time (see above)")
     p.add_argument("models", nargs="+")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -46,8 +76,12 @@ def main(argv=None) -> int:
             r = sp.readings if level == "recorded" else readings_at_level(sp, "clean", ds.rate_hz, 0).astype(np.float32)
             e = node_errors_mm(predict_split(model, r, sp), sp.shapes)
             row = {"model": name, "readings": level, "bins_s": BINS,
-                   "mean_mm": [float(e[(t >= a) & (t < b)].mean()) for a, b in BINS], "all_mm": float(e.mean())}
+                   "mean_mm": [_mean(e[(t >= a) & (t < b)]) for a, b in BINS], "all_mm": float(e.mean())}
             print(json.dumps(row), flush=True)
+        if args.components:
+            for label, sm in COMPONENTS.items():
+                e = node_errors_mm(predict_split(model, _remade(sp, sm, ds.rate_hz), sp), sp.shapes)
+                print(json.dumps({"model": name, "readings": label, "all_mm": float(e.mean())}), flush=True)
     return 0
 
 

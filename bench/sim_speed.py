@@ -5,8 +5,9 @@ time goes: inside ``mj_step`` (MuJoCo's own ``mjData.timer``, split by pipeline 
 control (valve schedule, pressure lag, muscle gains, divergence check: ``Simulation.advance``
 minus ``mj_step``), recording (what the dataset recorder reads per 50 Hz frame: sensors and nodes,
 then contact extraction, ``contact_truth`` and ``contacts``, on its own) and, with
-``--render``, video frames.  "Overhead over mj_step" is the project's step over MuJoCo's own
-step time on the same states.
+``--render``, video frames.  "Overhead over mj_step" is the whole loop (step plus the recorder's
+reads) over MuJoCo's own step time on the same states, "step overhead" the project's step alone
+(``Simulation.advance``).
 
 ``--baseline-ref REF`` also measures a git ref of this repository side by side: it checks REF
 out into a temporary ``git worktree``, runs this same script there and here in subprocesses
@@ -109,6 +110,9 @@ def measure(seconds: float, world: str, seed: int, rate: float, noslip: int | No
         "us_per_step": us(wall),
         "mj_step_us": us(step_s),
         "overhead_over_mj_step": round(wall / step_s - 1.0, 3),
+        # the project's step alone (Simulation.advance: control, spin hold, checks, the contact
+        # state the sanity guard reads), without what the recorder reads afterwards
+        "step_overhead_over_mj_step": round(walls["advance"] / step_s - 1.0, 3),
         "split_us_per_step": {"mj_step": us(step_s), "python_control": us(walls["advance"] - step_s),
                               "recording": us(walls["record"]), "contact_extraction": us(walls["contacts"]),
                               "rendering": us(walls["render"]),
@@ -153,7 +157,8 @@ def side_by_side(ref: str, runs: int, argv: list[str]) -> dict:
                 results[who].append(out)
                 print(f"run {r} {who:>8}: RTF {out['real_time_factor']:6.2f} (CPU {out.get('cpu_real_time_factor', 0):6.2f})  "
                       f"{out['us_per_step']:6.1f} us/step  "
-                      f"mj_step {out['mj_step_us']:6.1f}  overhead {100 * out['overhead_over_mj_step']:4.0f} %",
+                      f"mj_step {out['mj_step_us']:6.1f}  overhead {100 * out['overhead_over_mj_step']:4.0f} % "
+                      f"(step alone {100 * out.get('step_overhead_over_mj_step', float('nan')):4.0f} %)",
                       flush=True)
     finally:
         subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(tmp)], check=False,
