@@ -14,6 +14,7 @@ of them, so the error each effect costs is the difference to ``clean`` (or to ``
 what a model with memory could at most win back by compensating it.
 
     .venv/bin/python bench/recog_drift.py --data /work/data/rec9_long6 --components recog/default_mlp
+    .venv/bin/python bench/recog_drift.py --data RUNS/*/episode --split all --components recog/default_mlp
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 
 from recog import load_model_dir  # noqa: E402
 from simdata.dataset import Dataset  # noqa: E402
-from training.data import load_split  # noqa: E402
+from training.data import join_splits, load_split  # noqa: E402
 from simdata.sensors import SensorModel  # noqa: E402
 from training.evaluate import node_errors_mm, predict_split, readings_at_level  # noqa: E402
 
@@ -60,14 +61,20 @@ def _mean(x: np.ndarray) -> float | None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--data", required=True)
-    p.add_argument("--split", default="test")
+    p.add_argument("--data", required=True, nargs="+", help="one or more datasets (their splits are joined), "
+                   "e.g. the episode folders of mapping explore runs with --split all")
+    p.add_argument("--split", default="test", help="train, val, test or all")
     p.add_argument("--components", action="store_true", help="also one sensor effect at a time (see above)")
     p.add_argument("models", nargs="+")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    ds = Dataset(args.data)
-    sp = load_split(ds, args.split, with_lengths=True)
+    sets = [Dataset(d) for d in args.data]
+    ds = sets[0]
+    if any(d.rate_hz != ds.rate_hz for d in sets):
+        raise SystemExit("recog_drift: the datasets differ in frame rate")
+    names = ("train", "val", "test") if args.split == "all" else (args.split,)
+    parts = [load_split(d, n, with_lengths=True) for d in sets for n in names]
+    sp = join_splits([q for q in parts if q.n_episodes])
     ep = np.repeat(np.arange(sp.n_episodes), sp.episode_lengths)
     t = (np.arange(len(sp.readings)) - sp.starts[ep]) / ds.rate_hz
     for name in args.models:
