@@ -10,10 +10,13 @@ and its normalised output (36 coordinates), and predicts the MLP's residual in n
 ``levels`` residual blocks of :mod:`recog.tcn` (causal, kernel 3, dilations 1, 2, 4, ...), or with
 ``--no-memory`` the same depth of per-frame blocks (kernel 1: the same refinement without
 history), a zero-initialised head, MSE, AdamW with a cosine schedule.  Trained on the training
-splits (recorded readings), scored on the val and test splits, all frames, units and nodes.
+splits (recorded readings, or with ``--resample N`` readings re-made from the true lengths with
+fresh sensor noise and drift every N steps), scored on the val and test splits, all frames, units
+and nodes.  ``--ema 10,60`` appends causal moving averages of the inputs (minutes of context).
 
     .venv/bin/python bench/residual_memory.py --mlp recog/default_mlp \\
-        --data /work/data/rec2_v1 /work/data/rec6 [--levels 5] [--no-memory] [--steps 1500] [--seed 0]
+        --data /work/data/rec2_v1 /work/data/rec6 [--levels 5] [--no-memory] [--steps 1500] [--seed 0] \\
+        [--resample 250] [--ema 10,60]
 
 Prints the val error every 250 steps, then mean / p95 node error (mm) of the corrected and of the
 plain MLP per split, and writes them as one JSON line.
@@ -28,6 +31,7 @@ import pathlib
 import sys
 
 import numpy as np
+import scipy.signal
 import torch
 from torch import nn
 
@@ -68,8 +72,31 @@ class Corrector(nn.Module):
         return self.head(nn.functional.gelu(h).transpose(1, 2))
 
 
-def mlp_features(mlp, split) -> tuple[np.ndarray, np.ndarray]:
-    """The frozen MLP's shapes (N, U, 12, 3) and the corrector's inputs (N, U, F) of a split."""
+def causal_ema(x: np.ndarray, starts: np.ndarray, tau_frames: float) -> np.ndarray:
+    """Per episode, the causal exponential moving average of ``x`` (N, ...) with time constant ``tau_frames``.
+
+    Starts at each episode's first frame (no look-ahead, no carry-over between episodes); float32.
+    """
+    a = 1.0 / max(tau_frames, 1.0)
+    out = np.empty_like(x, dtype=np.float32)
+    for e in range(len(starts) - 1):
+        lo, hi = int(starts[e]), int(starts[e + 1])
+        if hi <= lo:
+            continue
+        # y[k] = (1 - a) y[k-1] + a x[k]: scipy's lfilter runs it in C, started at x[lo]
+        seg = x[lo:hi].reshape(hi - lo, -1).astype(np.float64)
+        zi = (1.0 - a) * seg[:1]  # so that y[lo] = x[lo]
+        y, _ = scipy.signal.lfilter([a], [1.0, -(1.0 - a)], seg, axis=0, zi=zi)
+        out[lo:hi] = y.reshape(x[lo:hi].shape)
+    return out
+
+
+def mlp_features(mlp, split, ema_s: tuple = (), rate: float = 50.0) -> tuple[np.ndarray, np.ndarray]:
+    """The frozen MLP's shapes (N, U, 12, 3) and the corrector's inputs (N, U, F) of a split.
+
+    ``ema_s``: time constants (s) of causal moving averages of those inputs appended to them
+    (minutes of context the corrector's 1.26 s receptive field does not see: the sensor drift).
+    """
     parts_s, parts_x = [], []
     with torch.inference_mode():  # the MLP is memoryless: chunks of the concatenated episodes are exact
         for a in range(0, len(split.readings), 20000):
@@ -79,7 +106,10 @@ def mlp_features(mlp, split) -> tuple[np.ndarray, np.ndarray]:
             parts_x.append(mlp.features(r, v)[0].numpy())
     shapes, x = np.concatenate(parts_s), np.concatenate(parts_x)
     z = (shapes - mlp.norm_shape_mean.numpy()) / mlp.norm_shape_std.numpy()
-    return shapes, np.concatenate([x, z.reshape(len(z), z.shape[1], 36)], axis=-1).astype(np.float32)
+    feats = np.concatenate([x, z.reshape(len(z), z.shape[1], 36)], axis=-1).astype(np.float32)
+    if ema_s:
+        feats = np.concatenate([feats] + [causal_ema(feats, split.starts, tau * rate) for tau in ema_s], axis=-1)
+    return shapes, feats
 
 
 def corrected(net, mlp, split, shapes, feats) -> np.ndarray:
@@ -111,6 +141,11 @@ def main(argv=None) -> int:
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--ema", default="", help="comma-separated time constants, s, of causal moving averages of the "
+                   "inputs added to them (e.g. 10,60: minutes of context for the drift)")
+    p.add_argument("--resample", type=int, default=0, metavar="N",
+                   help="every N steps, re-make the training readings from the true lengths with the default sensor "
+                        "(fresh noise and drift, as recog-train's resample_sensor does)")
     p.add_argument("--save", type=pathlib.Path, default=None, help="write the corrector's weights here (safetensors)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
@@ -120,11 +155,30 @@ def main(argv=None) -> int:
     mlp = recog.load_model_dir(recog.resolve_model_dir(args.mlp))[0].eval()
     for q in mlp.parameters():
         q.requires_grad_(False)
-    splits = {name: join_splits([load_split(d, name) for d in args.data]) for name in ("train", "val", "test")}
-    cache = {name: mlp_features(mlp, sp) for name, sp in splits.items()}
+    splits = {name: join_splits([load_split(d, name, with_lengths=(name == "train" and args.resample > 0))
+                                 for d in args.data]) for name in ("train", "val", "test")}
+    ema = tuple(float(x) for x in args.ema.split(",") if x.strip())
+    cache = {name: mlp_features(mlp, splits[name], ema) for name in ("val", "test")}
     tr = splits["train"]
-    shapes_tr, X_tr = cache["train"]
-    R_tr = ((tr.shapes - shapes_tr) / mlp.norm_shape_std.numpy()).reshape(len(X_tr), -1, 36).astype(np.float32)
+
+    def train_targets(draw: int):
+        """Inputs and residual targets of the training split: its recorded readings (draw 0), or
+        readings re-made from its true lengths with the default sensor (fresh noise and drift)."""
+        sp = tr
+        if draw:
+            import dataclasses
+
+            from simdata.sensors import SensorModel
+
+            out = np.empty_like(tr.lengths)
+            for e in range(tr.n_episodes):
+                a, b = int(tr.starts[e]), int(tr.starts[e + 1])
+                out[a:b] = SensorModel().apply(tr.lengths[a:b], 50.0, np.random.default_rng([args.seed, draw, e]))
+            sp = dataclasses.replace(tr, readings=out.astype(np.float32))
+        shapes, X = mlp_features(mlp, sp, ema)
+        return X, ((tr.shapes - shapes) / mlp.norm_shape_std.numpy()).reshape(len(X), -1, 36).astype(np.float32)
+
+    X_tr, R_tr = train_targets(0)
     net = Corrector(X_tr.shape[-1], args.width, args.levels, memory=not args.no_memory)
     opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=1e-4)
     W = args.window
@@ -138,6 +192,8 @@ def main(argv=None) -> int:
         return float(e)
 
     for step in range(1, args.steps + 1):
+        if args.resample and step > 1 and step % args.resample == 1:
+            X_tr, R_tr = train_targets(step // args.resample)
         for g in opt.param_groups:
             g["lr"] = args.lr * 0.5 * (1.0 + np.cos(np.pi * step / args.steps))
         pick = rng.choice(len(starts), args.batch)
@@ -150,7 +206,7 @@ def main(argv=None) -> int:
         if step % 250 == 0 or step == args.steps:
             print(f"step {step}: train loss {loss.item():.4f}, val mean {val_mean():.3f} mm", flush=True)
     net.eval()
-    out = {"levels": args.levels, "memory": not args.no_memory, "seed": args.seed, "steps": args.steps,
+    out = {"levels": args.levels, "memory": not args.no_memory, "seed": args.seed, "steps": args.steps, "ema_s": list(ema),
            "receptive_field": 1 + (2 * (2 ** args.levels - 1) if not args.no_memory else 0)}
     for name in ("val", "test"):
         sp = splits[name]
