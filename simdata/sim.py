@@ -440,9 +440,10 @@ class Simulation:
             normal = -normal
         elif not r0.any():
             rg, wg, unit = geom[:, 1], geom[:, 0], u[:, 1]
+            normal = normal.copy()
         else:
             rg, wg, unit = np.where(r0, geom[:, 0], geom[:, 1]), np.where(r0, geom[:, 1], geom[:, 0]), np.where(r0, u[:, 0], u[:, 1])
-            normal *= np.where(r0, -1.0, 1.0)[:, None]
+            normal = normal * np.where(r0, -1.0, 1.0)[:, None]  # a new array: never write into MuJoCo's buffers
         addr = con.efc_address[idx]
         force = d.efc_force[addr]
         if addr.min() < 0:  # a contact without constraint rows carries no force

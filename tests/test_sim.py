@@ -58,6 +58,18 @@ def test_check_names_non_finite_state_and_absurd_speed():
         sim.check()
 
 
+def test_contact_reads_leave_mujoco_buffers_alone():
+    """The per-frame contact state holds views where it can; it must never write into them."""
+    sim = Simulation(worlds.make_world("walls", seed=0, spacing=0.19), WAVE, settle=0.5)
+    for _ in range(10):
+        sim.advance(0.05)
+        frame, pos = sim.data.contact.frame.copy(), sim.data.contact.pos.copy()
+        sim._state_key = None  # rebuild from MuJoCo
+        sim.contact_truth(), sim.contacts(), sim.sanity_figures()
+        np.testing.assert_array_equal(sim.data.contact.frame, frame)
+        np.testing.assert_array_equal(sim.data.contact.pos, pos)
+
+
 def test_contacts_and_grip_between_walls():
     sim = Simulation(worlds.make_world("walls", seed=0, spacing=0.20), WAVE, settle=0.5)
     sim.advance(0.5)
