@@ -25,6 +25,7 @@ plain MLP per split, and writes them as one JSON line.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import pathlib
@@ -40,6 +41,8 @@ sys.path.insert(0, str(ROOT))
 
 import recog  # noqa: E402
 from recog.tcn import CausalBlock  # noqa: E402
+from simdata.dataset import Dataset  # noqa: E402
+from simdata.sensors import SensorModel  # noqa: E402
 from training.data import join_splits, load_split  # noqa: E402
 
 
@@ -158,7 +161,8 @@ def main(argv=None) -> int:
     splits = {name: join_splits([load_split(d, name, with_lengths=(name == "train" and args.resample > 0))
                                  for d in args.data]) for name in ("train", "val", "test")}
     ema = tuple(float(x) for x in args.ema.split(",") if x.strip())
-    cache = {name: mlp_features(mlp, splits[name], ema) for name in ("val", "test")}
+    rate = Dataset(args.data[0]).rate_hz
+    cache = {name: mlp_features(mlp, splits[name], ema, rate) for name in ("val", "test")}
     tr = splits["train"]
 
     def train_targets(draw: int):
@@ -166,16 +170,12 @@ def main(argv=None) -> int:
         readings re-made from its true lengths with the default sensor (fresh noise and drift)."""
         sp = tr
         if draw:
-            import dataclasses
-
-            from simdata.sensors import SensorModel
-
             out = np.empty_like(tr.lengths)
             for e in range(tr.n_episodes):
                 a, b = int(tr.starts[e]), int(tr.starts[e + 1])
-                out[a:b] = SensorModel().apply(tr.lengths[a:b], 50.0, np.random.default_rng([args.seed, draw, e]))
+                out[a:b] = SensorModel().apply(tr.lengths[a:b], rate, np.random.default_rng([args.seed, draw, e]))
             sp = dataclasses.replace(tr, readings=out.astype(np.float32))
-        shapes, X = mlp_features(mlp, sp, ema)
+        shapes, X = mlp_features(mlp, sp, ema, rate)
         return X, ((tr.shapes - shapes) / mlp.norm_shape_std.numpy()).reshape(len(X), -1, 36).astype(np.float32)
 
     X_tr, R_tr = train_targets(0)
