@@ -11,7 +11,9 @@ hysteresis or drift).  Prints one JSON line per model and level.
 ``--components`` also re-makes the readings from the true lengths with one effect of the default
 sensor at a time (white noise, hysteresis, drift, quantisation) and with the default less one
 of them, so the error each effect costs is the difference to ``clean`` (or to ``default``):
-what a model with memory could at most win back by compensating it.
+what a model with memory could at most win back by compensating it.  Each is the mean (and sd)
+over ``--draws`` sensor draws: the drift is a random walk, and one draw moves the figures by a
+few per cent.
 
     .venv/bin/python bench/recog_drift.py --data /work/data/rec9_long6 --components recog/default_mlp
     .venv/bin/python bench/recog_drift.py --data RUNS/*/episode --split all --components recog/default_mlp
@@ -46,15 +48,6 @@ COMPONENTS = {"default": SensorModel(),
               **{f"no {k}": SensorModel(**{k: v}) for k, v in _OFF.items()}}
 
 
-def _remade(sp, model: SensorModel, rate: float, seed: int = 0) -> np.ndarray:
-    """Readings re-made from the split's true lengths with ``model`` (seeded per episode), float32."""
-    out = np.empty_like(sp.lengths)
-    for e in range(sp.n_episodes):
-        s = slice(int(sp.starts[e]), int(sp.starts[e + 1]))
-        out[s] = model.apply(sp.lengths[s], rate, np.random.default_rng([seed, int(sp.indices[e])]))
-    return out.astype(np.float32)
-
-
 def _mean(x: np.ndarray) -> float | None:
     return float(x.mean()) if len(x) else None
 
@@ -65,6 +58,7 @@ def main(argv=None) -> int:
                    "e.g. the episode folders of mapping explore runs with --split all")
     p.add_argument("--split", default="test", help="train, val, test or all")
     p.add_argument("--components", action="store_true", help="also one sensor effect at a time (see above)")
+    p.add_argument("--draws", type=int, default=3, help="with --components: sensor draws (seeds 0..N-1) averaged")
     p.add_argument("models", nargs="+")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -87,8 +81,11 @@ def main(argv=None) -> int:
             print(json.dumps(row), flush=True)
         if args.components:
             for label, sm in COMPONENTS.items():
-                e = node_errors_mm(predict_split(model, _remade(sp, sm, ds.rate_hz), sp), sp.shapes)
-                print(json.dumps({"model": name, "readings": label, "all_mm": float(e.mean())}), flush=True)
+                # each sensor draw is one realisation of the drift's random walk: average over draws
+                v = [float(node_errors_mm(predict_split(model, readings_at_level(sp, sm, ds.rate_hz, k).astype(np.float32),
+                                                         sp), sp.shapes).mean()) for k in range(args.draws)]
+                print(json.dumps({"model": name, "readings": label, "draws": args.draws, "all_mm": float(np.mean(v)),
+                                  "sd_mm": float(np.std(v, ddof=1)) if len(v) > 1 else 0.0}), flush=True)
     return 0
 
 

@@ -42,8 +42,8 @@ sys.path.insert(0, str(ROOT))
 import recog  # noqa: E402
 from recog.tcn import CausalBlock  # noqa: E402
 from simdata.dataset import Dataset  # noqa: E402
-from simdata.sensors import SensorModel  # noqa: E402
 from training.data import join_splits, load_split  # noqa: E402
+from training.evaluate import readings_at_level  # noqa: E402
 
 
 class _FrameBlock(nn.Module):
@@ -170,11 +170,8 @@ def main(argv=None) -> int:
         readings re-made from its true lengths with the default sensor (fresh noise and drift)."""
         sp = tr
         if draw:
-            out = np.empty_like(tr.lengths)
-            for e in range(tr.n_episodes):
-                a, b = int(tr.starts[e]), int(tr.starts[e + 1])
-                out[a:b] = SensorModel().apply(tr.lengths[a:b], rate, np.random.default_rng([args.seed, draw, e]))
-            sp = dataclasses.replace(tr, readings=out.astype(np.float32))
+            fresh = readings_at_level(tr, "default", rate, seed=1000 * args.seed + draw)
+            sp = dataclasses.replace(tr, readings=fresh.astype(np.float32))
         shapes, X = mlp_features(mlp, sp, ema, rate)
         return X, ((tr.shapes - shapes) / mlp.norm_shape_std.numpy()).reshape(len(X), -1, 36).astype(np.float32)
 

@@ -540,3 +540,20 @@ def test_train_worlds_take_each_dataset_in_proportion():
     assert keep == [0, 1, 6]  # 2 of the first dataset, 1 of the second, the first of each
     assert first_worlds(joined, 9) == list(range(9))
     assert len(first_worlds(joined, 5)) == 5
+
+
+def test_readings_at_level_takes_a_named_level_or_a_sensor_model(tiny):
+    """One routine re-makes readings for the named levels and for one-effect-at-a-time models."""
+    from simdata.dataset import Dataset
+    from simdata.sensors import SENSOR_LEVELS, SensorModel
+    from training.data import load_split
+    from training.evaluate import readings_at_level
+
+    sp = load_split(Dataset(tiny), "train", with_lengths=True)
+    clean = readings_at_level(sp, SensorModel(noise=0.0, hysteresis=0.0, drift_per_minute=0.0, bits=0), 25.0, 0)
+    np.testing.assert_allclose(clean, readings_at_level(sp, "clean", 25.0, 0))
+    drift_only = readings_at_level(sp, SensorModel(noise=0.0, hysteresis=0.0, bits=0), 25.0, 0)
+    assert not np.allclose(drift_only, clean)  # the walk moved the readings
+    assert np.array_equal(drift_only, readings_at_level(sp, SensorModel(noise=0.0, hysteresis=0.0, bits=0), 25.0, 0))
+    assert not np.array_equal(readings_at_level(sp, "default", 25.0, 0), readings_at_level(sp, "default", 25.0, 1))
+    assert "default" in SENSOR_LEVELS

@@ -46,7 +46,7 @@ from recog import (GeometricBaseline, ModelError, ShapeModel, ShapeRecognizer, l
 from simdata import t6
 from simdata.dataset import Dataset, DatasetError
 from simdata.params import GEOMETRY
-from simdata.sensors import SENSOR_LEVELS
+from simdata.sensors import SENSOR_LEVELS, SensorModel
 
 from .config import TrainConfig
 from .data import SplitData, load_split
@@ -285,15 +285,21 @@ def run_geometric(readings: np.ndarray, split: SplitData, segments, burn_in: int
 
 
 # ================================================================================ the evaluation
-def readings_at_level(split: SplitData, level: str, rate: float, seed: int) -> np.ndarray:
-    """Readings of the split re-made from its true lengths with a named sensor level (seeded per episode)."""
+def readings_at_level(split: SplitData, level: "str | SensorModel", rate: float, seed: int) -> np.ndarray:
+    """Readings of the split re-made from its true lengths with a sensor level (seeded per episode).
+
+    ``level`` is a name of :data:`simdata.sensors.SENSOR_LEVELS` or a :class:`SensorModel` of
+    one's own (e.g. one effect at a time); the draws depend on ``seed``, the episode and the name.
+    """
     if split.lengths is None:
         raise ValueError("the split was loaded without thread/length")
-    model = SENSOR_LEVELS[level]
+    named = isinstance(level, str)
+    model = SENSOR_LEVELS[level] if named else level
+    tag = LEVELS.index(level) if named else len(LEVELS)
     out = np.empty_like(split.lengths)
     for e in range(split.n_episodes):
         s = slice(int(split.starts[e]), int(split.starts[e + 1]))
-        rng = np.random.default_rng([int(seed), int(split.indices[e]), LEVELS.index(level)])
+        rng = np.random.default_rng([int(seed), int(split.indices[e]), tag])
         out[s] = model.apply(split.lengths[s], rate, rng)
     return out
 
