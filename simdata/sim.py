@@ -368,7 +368,7 @@ class Simulation:
         elif speed > MAX_SPEED / 0.01:
             reason = f"speed above {MAX_SPEED} m/s"
         elif self.sanity:
-            state = self._contact_state()
+            state = self._contact_state(labels=False)
             pen, force = state["sanity_penetration"], state["sanity_force"]
             if pen > MAX_PENETRATION:
                 reason = (f"physically implausible contact: a robot geom is {1000 * pen:.1f} mm inside a wall "
@@ -380,14 +380,17 @@ class Simulation:
         if reason:
             raise SimulationDiverged(f"simulation diverged in {self.label} at t = {self.time:.3f} s: {reason}")
 
-    def _contact_state(self) -> dict:
+    def _contact_state(self, labels: bool = True) -> dict:
         """Robot-world contacts now and their per-unit figures, read from MuJoCo once per state.
 
         :meth:`check` (every frame), :meth:`contact_truth`, :meth:`contacts` and
         :meth:`gripping_units` all read this one table, cached until the state moves (the time,
         the contact count or their distances change: a rigid move at the same time changes the
         distances).  Python after ``mj_step`` runs on cold caches (each numpy call costs 1-3 us
-        there), so it is built in as few array operations as the figures allow.
+        there), so it is built in as few array operations as the figures allow.  The guard needs
+        only the sanity figures (``labels=False``); the rest (positions, normals, slip, the labels)
+        is added to the same cached table the first time a reader asks for it, so a step that
+        records nothing does not pay for it.
 
         Returns
         -------
@@ -398,59 +401,80 @@ class Simulation:
             body, ``geom`` (c,) world geom, ``floor`` (c,) bool.  Per unit (U,):
             ``sanity_force`` (walls and floor), ``unit_force``, ``bilateral``, ``pad_slip``,
             ``penetration`` (walls only, see :meth:`contact_truth`); ``sanity_penetration``
-            float (walls and floor).
+            float (walls and floor).  With ``labels=False`` possibly only ``force``, ``dist``,
+            ``unit``, ``sanity_force`` and ``sanity_penetration``.
         """
         d = self.data
         con = d.contact
         dist = con.dist  # (n,)
         n = len(dist)
         key = (d.time, n, float(dist.sum()) if n else 0.0)
-        if self._state_key == key:
-            return self._state
-        U = self.config.n_units
-        state = None
-        if n:
-            geom = con.geom
-            u = self.unit_of_geom[geom]
-            r0 = u[:, 0] >= 0
-            keep = r0 ^ (u[:, 1] >= 0)  # exactly one side is the robot
-            if keep.all():
-                idx = slice(None)
-            else:
-                idx = np.flatnonzero(keep)
-                geom, u, r0, dist = geom[idx], u[idx], r0[idx], dist[idx]
-            if len(dist):
-                state = self._unit_figures(con, idx, geom, u, r0, dist)
-        if state is None:
-            e = np.zeros(0, dtype=np.int64)
-            z = np.zeros(U)
-            state = {"pos": np.zeros((0, 3)), "normal": np.zeros((0, 3)), "force": np.zeros(0), "dist": np.zeros(0),
-                     "unit": e, "node": e.copy(), "body": e.copy(), "geom": e.copy(), "floor": np.zeros(0, bool),
-                     "sanity_force": z, "sanity_penetration": 0.0, "unit_force": z, "bilateral": np.zeros(U, bool),
-                     "pad_slip": z, "penetration": z}
-        self._state_key, self._state = key, state
+        state = self._state
+        if self._state_key != key:
+            state = None
+            if n:
+                geom = con.geom
+                u = self.unit_of_geom[geom]
+                r0 = u[:, 0] >= 0
+                keep = r0 ^ (u[:, 1] >= 0)  # exactly one side is the robot
+                if keep.all():
+                    idx = slice(None)
+                else:
+                    idx = np.flatnonzero(keep)
+                    geom, u, r0, dist = geom[idx], u[idx], r0[idx], dist[idx]
+                if len(dist):
+                    state = self._sanity_table(idx, geom, u, r0, dist)
+            if state is None:
+                state = self._empty_state()
+            self._state_key, self._state = key, state
+        if labels and "_todo" in state:
+            self._add_labels(state, con)
         return state
 
-    def _unit_figures(self, con, idx, geom, u, r0, dist) -> dict:
-        """The table of :meth:`_contact_state` for robot-world contacts ``idx`` of ``con`` (none empty)."""
-        d, U = self.data, self.config.n_units
-        normal = con.frame[idx, :3]  # from geom 0 to geom 1
+    def _empty_state(self) -> dict:
+        """The table of :meth:`_contact_state` where the robot touches nothing."""
+        U = self.config.n_units
+        e = np.zeros(0, dtype=np.int64)
+        z = np.zeros(U)
+        return {"pos": np.zeros((0, 3)), "normal": np.zeros((0, 3)), "force": np.zeros(0), "dist": np.zeros(0),
+                "unit": e, "node": e.copy(), "body": e.copy(), "geom": e.copy(), "floor": np.zeros(0, bool),
+                "sanity_force": z, "sanity_penetration": 0.0, "unit_force": z, "bilateral": np.zeros(U, bool),
+                "pad_slip": z, "penetration": z}
+
+    def _sanity_table(self, idx, geom, u, r0, dist) -> dict:
+        """What the guard reads for robot-world contacts ``idx`` (none empty): forces, units, figures."""
+        d = self.data
         if r0.all():  # the usual order (the robot is geom 0): no per-contact selection
             rg, wg, unit = geom[:, 0], geom[:, 1], u[:, 0]
-            normal = -normal
         elif not r0.any():
             rg, wg, unit = geom[:, 1], geom[:, 0], u[:, 1]
-            normal = normal.copy()
         else:
             rg, wg, unit = np.where(r0, geom[:, 0], geom[:, 1]), np.where(r0, geom[:, 1], geom[:, 0]), np.where(r0, u[:, 0], u[:, 1])
-            normal = normal * np.where(r0, -1.0, 1.0)[:, None]  # a new array: never write into MuJoCo's buffers
-        addr = con.efc_address[idx]
+        addr = d.contact.efc_address[idx]
         force = d.efc_force[addr]
         if addr.min() < 0:  # a contact without constraint rows carries no force
             force[addr < 0] = 0.0
         np.maximum(force, 0.0, out=force)
+        # per unit: one (U, c) table of the contacts each unit owns
+        own = unit == self._unit_range[:, None]
+        depth = own * -dist  # zero where the unit has no contact: penetration is at least 0
+        return {"force": force, "dist": dist, "unit": unit, "sanity_force": own @ force,
+                "sanity_penetration": max(0.0, float(depth.max())),
+                "_todo": (idx, r0, rg, wg, own, depth)}
+
+    def _add_labels(self, state: dict, con) -> None:
+        """Complete a :meth:`_sanity_table` (same state) with positions, normals, slip and the labels."""
+        d, U = self.data, self.config.n_units
+        idx, r0, rg, wg, own, depth = state.pop("_todo")
+        force, unit = state["force"], state["unit"]
+        normal = con.frame[idx, :3]  # from geom 0 to geom 1
+        if r0.all():
+            normal = -normal
+        elif not r0.any():
+            normal = normal.copy()
+        else:
+            normal = normal * np.where(r0, -1.0, 1.0)[:, None]  # a new array: never write into MuJoCo's buffers
         pos = con.pos[idx]
-        floor = self.is_floor[wg]
         body = self.model.geom_bodyid[rg]
         fw = force * self.is_wall[wg]  # wall contacts only for the labels
         # velocity of the robot's material point at the contact (the walls are static): cvel is
@@ -461,19 +485,13 @@ class Simulation:
         lin = v[:, 3:] + (v[:, _YZX] * r[:, _ZXY] - v[:, _ZXY] * r[:, _YZX])  # + w x r (w = v[:, :3])
         vn = np.einsum("ij,ij->i", lin, normal)
         slip = np.sqrt(np.maximum(np.einsum("ij,ij->i", lin, lin) - vn * vn, 0.0))
-        # per unit: one (U, c) table of the contacts each unit owns
-        own = unit == self._unit_range[:, None]
-        sanity_force = own @ force
         unit_force = own @ fw
-        depth = own * -dist  # zero where the unit has no contact: penetration is at least 0
         wall_depth = depth * self.is_wall[wg]
-        return {"pos": pos, "normal": normal, "force": force, "dist": dist, "unit": unit,
-                "node": self.node_of_geom[rg], "body": body, "geom": wg, "floor": floor,
-                "sanity_force": sanity_force, "sanity_penetration": max(0.0, float(depth.max())),
-                "unit_force": unit_force,
-                "pad_slip": np.divide(own @ (fw * slip), unit_force, out=np.zeros(U), where=unit_force > 0),
-                "penetration": np.maximum(wall_depth.max(axis=1), 0.0),
-                "bilateral": _pressed_from_opposite_sides(unit, normal, fw, CONTACT_FORCE, U)}
+        state.update({"pos": pos, "normal": normal, "node": self.node_of_geom[rg], "body": body, "geom": wg,
+                      "floor": self.is_floor[wg], "unit_force": unit_force,
+                      "pad_slip": np.divide(own @ (fw * slip), unit_force, out=np.zeros(U), where=unit_force > 0),
+                      "penetration": np.maximum(wall_depth.max(axis=1), 0.0),
+                      "bilateral": _pressed_from_opposite_sides(unit, normal, fw, CONTACT_FORCE, U)})
 
     def sanity_figures(self) -> tuple[float, np.ndarray]:
         """The physical-sanity figures now.
@@ -485,7 +503,7 @@ class Simulation:
         unit_force : (n_units,) float
             Summed normal force of the world (walls and floor) on each unit, N.
         """
-        c = self._contact_state()
+        c = self._contact_state(labels=False)
         return c["sanity_penetration"], c["sanity_force"].copy()
 
     def contact_truth(self) -> dict:

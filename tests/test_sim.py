@@ -70,6 +70,23 @@ def test_contact_reads_leave_mujoco_buffers_alone():
         np.testing.assert_array_equal(sim.data.contact.pos, pos)
 
 
+def test_guard_table_completes_to_the_full_one():
+    """The guard builds only the sanity part of the contact table; readers complete it to exactly
+    what a fresh full build gives."""
+    sim = Simulation(worlds.make_world("walls", seed=0, spacing=0.19), WAVE, settle=0.5)
+    for _ in range(5):
+        sim.advance(0.05)  # ends with check(): the sanity figures only
+        assert "_todo" in sim._state and "normal" not in sim._state
+        lazy = sim.contact_truth(), sim.contacts(), sim.sanity_figures()
+        sim._state_key = None
+        full = sim.contact_truth(), sim.contacts(), sim.sanity_figures()
+        for a, b in zip(lazy[:2], full[:2]):
+            for k in a:
+                np.testing.assert_array_equal(a[k], b[k])
+        assert lazy[2][0] == full[2][0]
+        np.testing.assert_array_equal(lazy[2][1], full[2][1])
+
+
 def test_contacts_and_grip_between_walls():
     sim = Simulation(worlds.make_world("walls", seed=0, spacing=0.20), WAVE, settle=0.5)
     sim.advance(0.5)
