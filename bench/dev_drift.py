@@ -1,0 +1,73 @@
+"""Drift of the headline smoother on the development crawls, for choosing models and defaults.
+
+Maps each given episode as ``mapping run``'s headline does (shipped MLP recogniser with its sigma,
+learned contact detector, learned pad models for recognised shapes, IMU tilt, follow-the-leader
+map factors) and prints the drift of the cycle-mean path per crawl, then the mean and median.
+These crawls are never scored in the benchmark: record them with ``bench/dev_crawls.py OUT`` (D3's
+val crawls are episodes 7 and 12 of D3, ``docs/mapping.md``).
+
+``--pad-models DIR`` takes the pad models from a folder laid out like ``mapping/motion_models``
+(``pad_all``, ``pad_all_recognised``, ...), so candidates can be compared before they are shipped;
+``--true-shapes`` feeds the true shapes instead of the recognised ones.
+
+    .venv/bin/python bench/dev_drift.py OUT/dev-*/episode D3#7 D3#12 [--pad-models DIR] [--true-shapes]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv=None) -> dict:
+    from mapping import evaluate as E
+    from mapping import explore as X
+    from mapping import motion as MO
+    from mapping import smoother as SM
+    from mapping.contact_detect import load_default_detector
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("episodes", nargs="+", help="dataset folders, DIR or DIR#INDEX (default index 0)")
+    ap.add_argument("--pad-models", type=Path, default=None, help="folder of pad models (default: the shipped ones)")
+    ap.add_argument("--true-shapes", action="store_true")
+    args = ap.parse_args(argv)
+    shapes_kind = "true" if args.true_shapes else "recognised"
+    models: dict = {}
+    if args.pad_models is not None:  # predict_pads looks models up in this cache first
+        for name in (MO.model_name("pad", "all"), MO.model_name("pad", "all", "recognised")):
+            models[name] = MO.load_motion(args.pad_models / name)
+    recognizer, _ = X.load_recognizer(None)
+    detector = load_default_detector()
+    rows = []
+    for spec in args.episodes:
+        path, _, index = spec.partition("#")
+        rec = X.load_episode(path, int(index or 0))
+        T, rate = len(rec["time"]), rec["rate"]
+        contact = detector(rec["readings"], rec["valves"], rate)
+        idx = SM.keyframes(T, rate)
+        pads = MO.predict_pads(rec["readings"], rec["valves"], idx, rec["imu_gyro"], rec["imu_accel"],
+                               shapes=shapes_kind, models=models)
+        if args.true_shapes:
+            shapes, sigma = rec["shapes_true"], None
+        else:
+            shapes, sigma = X.recognise(recognizer, rec["readings"], rec["valves"])
+        err = 1000 * float(np.linalg.norm(shapes - rec["shapes_true"], axis=-1).mean())
+        odo = SM.smooth(shapes, contact, rec["R"][0], rec["t"][0], rate, pads=pads, node_sigma=sigma,
+                        gyro=rec["imu_gyro"], accel=rec["imu_accel"],
+                        config=SM.SmootherConfig(pad_reach=X.EFFECTIVE_PAD_REACH))
+        score = E.M.score_trajectory(X.body_path(odo.nodes, rec["period"], rate), X.body_path(rec["nodes"], rec["period"], rate))
+        rows.append({"episode": spec, "recognition_mm": round(err, 3), "drift_pct": round(float(score["drift_pct"]), 2)})
+        print(f"{spec}: recognition {err:.2f} mm, drift {score['drift_pct']:.1f} %", flush=True)
+    drift = [r["drift_pct"] for r in rows]
+    doc = {"shapes": shapes_kind, "pad_models": str(args.pad_models or MO.MODEL_ROOT), "crawls": rows,
+           "mean_drift_pct": round(float(np.mean(drift)), 2), "median_drift_pct": round(float(np.median(drift)), 2)}
+    print(f"mean drift {doc['mean_drift_pct']:.2f} %, median {doc['median_drift_pct']:.2f} % over {len(rows)} crawls")
+    print(json.dumps(doc))
+    return doc
+
+
+if __name__ == "__main__":
+    main()
