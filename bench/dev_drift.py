@@ -8,9 +8,11 @@ val crawls are episodes 7 and 12 of D3, ``docs/mapping.md``).
 
 ``--pad-models DIR`` takes the pad models from a folder laid out like ``mapping/motion_models``
 (``pad_all``, ``pad_all_recognised``, ...), so candidates can be compared before they are shipped;
-``--true-shapes`` feeds the true shapes instead of the recognised ones.
+``--true-shapes`` feeds the true shapes instead of the recognised ones; ``--sensors touch`` maps
+without the IMU (the touch-only headline: ``pad_touch`` models, no tilt).
 
     .venv/bin/python bench/dev_drift.py OUT/dev-*/episode D3#7 D3#12 [--pad-models DIR] [--true-shapes]
+        [--sensors all|touch]
 """
 
 from __future__ import annotations
@@ -33,11 +35,12 @@ def main(argv=None) -> dict:
     ap.add_argument("episodes", nargs="+", help="dataset folders, DIR or DIR#INDEX (default index 0)")
     ap.add_argument("--pad-models", type=Path, default=None, help="folder of pad models (default: the shipped ones)")
     ap.add_argument("--true-shapes", action="store_true")
+    ap.add_argument("--sensors", choices=("all", "touch"), default="all")
     args = ap.parse_args(argv)
     shapes_kind = "true" if args.true_shapes else "recognised"
     models: dict = {}
     if args.pad_models is not None:  # predict_pads looks models up in this cache first
-        for name in (MO.model_name("pad", "all"), MO.model_name("pad", "all", "recognised")):
+        for name in (MO.model_name("pad", args.sensors), MO.model_name("pad", args.sensors, "recognised")):
             models[name] = MO.load_motion(args.pad_models / name)
     recognizer, _ = X.load_recognizer(None)
     detector = load_default_detector()
@@ -48,21 +51,21 @@ def main(argv=None) -> dict:
         T, rate = len(rec["time"]), rec["rate"]
         contact = detector(rec["readings"], rec["valves"], rate)
         idx = SM.keyframes(T, rate)
-        pads = MO.predict_pads(rec["readings"], rec["valves"], idx, rec["imu_gyro"], rec["imu_accel"],
-                               shapes=shapes_kind, models=models)
+        imu = {"gyro": rec["imu_gyro"], "accel": rec["imu_accel"]} if args.sensors == "all" else {}
+        pads = MO.predict_pads(rec["readings"], rec["valves"], idx, **imu, sensors=args.sensors, shapes=shapes_kind,
+                               models=models)
         if args.true_shapes:
             shapes, sigma = rec["shapes_true"], None
         else:
             shapes, sigma = X.recognise(recognizer, rec["readings"], rec["valves"])
         err = 1000 * float(np.linalg.norm(shapes - rec["shapes_true"], axis=-1).mean())
         odo = SM.smooth(shapes, contact, rec["R"][0], rec["t"][0], rate, pads=pads, node_sigma=sigma,
-                        gyro=rec["imu_gyro"], accel=rec["imu_accel"],
-                        config=SM.SmootherConfig(pad_reach=X.EFFECTIVE_PAD_REACH))
+                        **imu, config=SM.SmootherConfig(pad_reach=X.EFFECTIVE_PAD_REACH))
         score = E.M.score_trajectory(X.body_path(odo.nodes, rec["period"], rate), X.body_path(rec["nodes"], rec["period"], rate))
         rows.append({"episode": spec, "recognition_mm": round(err, 3), "drift_pct": round(float(score["drift_pct"]), 2)})
         print(f"{spec}: recognition {err:.2f} mm, drift {score['drift_pct']:.1f} %", flush=True)
     drift = [r["drift_pct"] for r in rows]
-    doc = {"shapes": shapes_kind, "pad_models": str(args.pad_models or MO.MODEL_ROOT), "crawls": rows,
+    doc = {"shapes": shapes_kind, "sensors": args.sensors, "pad_models": str(args.pad_models or MO.MODEL_ROOT), "crawls": rows,
            "mean_drift_pct": round(float(np.mean(drift)), 2), "median_drift_pct": round(float(np.median(drift)), 2)}
     print(f"mean drift {doc['mean_drift_pct']:.2f} %, median {doc['median_drift_pct']:.2f} % over {len(rows)} crawls")
     print(json.dumps(doc))
