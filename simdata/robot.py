@@ -47,6 +47,44 @@ SPIN_PERIOD = 0.02
 IMU_STRUT = t6.IMU_STRUT  # defined with the topology
 
 
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of ``(..., 4)`` quaternions (w, x, y, z), MuJoCo's convention."""
+    aw, av = a[..., :1], a[..., 1:]
+    bw, bv = b[..., :1], b[..., 1:]
+    return np.concatenate([aw * bw - np.sum(av * bv, axis=-1, keepdims=True),
+                           aw * bv + bw * av + np.cross(av, bv)], axis=-1)
+
+
+def _quat_conj(q: np.ndarray) -> np.ndarray:
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def _quat_rotvec(q: np.ndarray) -> np.ndarray:
+    """Rotation vector ``(..., 3)`` of unit quaternions ``(..., 4)`` (the shorter way round)."""
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    q = np.where(q[..., :1] < 0.0, -q, q)
+    s = np.linalg.norm(q[..., 1:], axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(s, q[..., :1])
+    scale = np.where(s > 1e-12, angle / np.maximum(s, 1e-300), 2.0)
+    return q[..., 1:] * scale
+
+
+def _quat_exp(rv: np.ndarray) -> np.ndarray:
+    """Unit quaternion ``(..., 4)`` of rotation vectors ``(..., 3)``."""
+    a = np.linalg.norm(rv, axis=-1, keepdims=True)
+    k = np.where(a > 1e-12, np.sin(0.5 * a) / np.maximum(a, 1e-300), 0.5)
+    return np.concatenate([np.cos(0.5 * a), rv * k], axis=-1)
+
+
+def _quat_mat(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` of quaternions ``(..., 4)`` (normalised first)."""
+    w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1)], axis=-2)
+
+
 @dataclasses.dataclass(frozen=True)
 class RobotConfig:
     """Everything the builder needs; validated on construction.
@@ -199,8 +237,12 @@ class RobotIndex:
     node_of_geom : dict[int, tuple[int, int]]
         Tip/bumper geom id -> (unit, node).
     imu_sites : (n,) int
-    gyro_adr, accel_adr : (n, 3) int
-        ``sensordata`` indices of each unit's gyro and accelerometer.
+    imu_bodies : (n,) int
+        The strut body carrying each unit's IMU site (at the body's origin).
+    imu_dofs : (n,) int
+        First dof of that body's free joint (linear velocity in the world, then angular in the body).
+    imu_qpos : (n,) int
+        First ``qpos`` address of that joint (position, then the body's quaternion).
     """
 
     strut_bodies: np.ndarray
@@ -212,8 +254,9 @@ class RobotIndex:
     bumper_geoms: np.ndarray
     node_of_geom: dict
     imu_sites: np.ndarray
-    gyro_adr: np.ndarray
-    accel_adr: np.ndarray
+    imu_bodies: np.ndarray
+    imu_dofs: np.ndarray
+    imu_qpos: np.ndarray
 
 
 def _name(unit: int, what: str) -> str:
@@ -342,12 +385,14 @@ def _quat(R: np.ndarray) -> np.ndarray:
 
 
 def _add_imus(spec: mujoco.MjSpec, nodes: np.ndarray, axis: np.ndarray, origin: np.ndarray, n_units: int) -> None:
-    """One MEMS IMU per unit: a site at the midpoint of strut :data:`IMU_STRUT` with a gyro and an accelerometer.
+    """One MEMS IMU per unit: a site at the midpoint (the body origin) of strut :data:`IMU_STRUT`.
 
     Sensor frame: x along the strut (node X_1^1 -> X_1^2), z away from the robot's axis at rest,
-    y = z x x.  MuJoCo's ``gyro`` reads the strut's angular velocity and ``accelerometer`` its
-    specific force (acceleration minus gravity), both in that frame; ``simdata.sensors.ImuModel``
-    turns them into readings.
+    y = z x x.  :meth:`Robot.imu` reads the site's rotation and specific force from the joint
+    state; ``simdata.sensors.ImuModel`` turns them into readings.  No MuJoCo ``gyro`` or
+    ``accelerometer``: the accelerometer reads the forward pass's ``qacc``, which under
+    ``implicitfast`` with the threads' damping is not the acceleration the integrator applies
+    (docs/robot.md, "Per-unit IMU").
     """
     s = t6.STRUT_NAMES.index(IMU_STRUT)
     a, b = t6.STRUTS[s]
@@ -358,10 +403,6 @@ def _add_imus(spec: mujoco.MjSpec, nodes: np.ndarray, axis: np.ndarray, origin: 
         site = _name(k, "imu")
         body.add_site(name=site, pos=[0, 0, 0], quat=quat, size=[0.004, 0.003, 0.001],
                       type=mujoco.mjtGeom.mjGEOM_BOX, rgba=[0.1, 0.6, 0.1, 1])
-        spec.add_sensor(name=_name(k, "gyro"), type=mujoco.mjtSensor.mjSENS_GYRO,
-                        objtype=mujoco.mjtObj.mjOBJ_SITE, objname=site)
-        spec.add_sensor(name=_name(k, "accel"), type=mujoco.mjtSensor.mjSENS_ACCELEROMETER,
-                        objtype=mujoco.mjtObj.mjOBJ_SITE, objname=site)
 
 
 def _add_strut_stops(spec: mujoco.MjSpec, nodes: np.ndarray, geometry: UnitGeometry) -> None:
@@ -425,13 +466,12 @@ def index_model(model: mujoco.MjModel, n_units: int) -> RobotIndex:
                         row.append(g)
         bumpers.append(row)
         geoms += [mujoco.mj_name2id(model, o.mjOBJ_GEOM, _name(k, f"rod{s}")) for s in t6.STRUT_NAMES]
-    def adr(what):
-        sid = ids(o.mjOBJ_SENSOR, [_name(k, what) for k in range(n_units)])
-        return model.sensor_adr[sid][:, None] + np.arange(3)
-
+    imu_sites = ids(o.mjOBJ_SITE, [_name(k, "imu") for k in range(n_units)])
+    imu_bodies = model.site_bodyid[imu_sites]
+    imu_joints = model.body_jntadr[imu_bodies]
     return RobotIndex(
-        imu_sites=ids(o.mjOBJ_SITE, [_name(k, "imu") for k in range(n_units)]),
-        gyro_adr=adr("gyro"), accel_adr=adr("accel"),
+        imu_sites=imu_sites, imu_bodies=imu_bodies, imu_dofs=model.jnt_dofadr[imu_joints],
+        imu_qpos=model.jnt_qposadr[imu_joints],
         strut_bodies=strut, node_sites=sites,
         thread_tendons=np.array([ids(o.mjOBJ_TENDON, r) for r in thr]),
         muscle_tendons=np.array([[ids(o.mjOBJ_TENDON, p) for p in u] for u in mus]),
@@ -485,11 +525,12 @@ class Robot:
         self.valves = np.zeros((config.n_units, 2))
         self.pressure = np.zeros((config.n_units, 2))
         self._substeps = max(1, int(round(config.control_dt / model.opt.timestep)))
-        adr = np.concatenate([self.idx.gyro_adr, self.idx.accel_adr], axis=1).ravel()
-        contiguous = np.array_equal(adr, np.arange(adr[0], adr[0] + len(adr)))
-        self._imu_adr = slice(int(adr[0]), int(adr[0]) + len(adr)) if contiguous else adr
-        self._imu_sum = np.zeros(len(adr))
-        self._imu_n = 0
+        self._imu_site_quat = model.site_quat[self.idx.imu_sites].copy()  # sensor frame in its strut body
+        self._imu_qpos = self.idx.imu_qpos[:, None] + np.arange(3, 7)
+        self._imu_lin = self.idx.imu_dofs[:, None] + np.arange(3)
+        self._imu_ang = self._imu_lin + 3
+        self._imu_ref = self._imu_state()
+        self._imu_acc = np.zeros((config.n_units, 3))  # world acceleration of the last interval
         self._thr_t = self.idx.thread_tendons.ravel()
         self._mus_t, self._mus_a = self.idx.muscle_tendons.ravel(), self.idx.muscle_actuators.ravel()
         data.ctrl[self._mus_a] = 1.0
@@ -513,7 +554,6 @@ class Robot:
         sd = self._spin_dof
         spin = slice(int(sd[0]), int(sd[0]) + 6 * len(sd), 6) if np.array_equal(sd, sd[0] + 6 * np.arange(len(sd))) else None
         self._views = {
-            "imu": data.sensordata[self._imu_adr] if isinstance(self._imu_adr, slice) else None,
             "gain": model.actuator_gainprm[self._mus_slice, :2] if isinstance(self._mus_slice, slice) else None,
             "spin": data.qfrc_applied[spin] if spin is not None else None,
             "xpos": data.xpos[self._body_rows] if isinstance(self._body_rows, slice) else None,
@@ -637,23 +677,29 @@ class Robot:
             n -= k
 
     def _step_period(self, k: int) -> None:
-        """One control period of ``k`` steps with its gains set: the spin hold, ``mj_step``, an IMU sample."""
+        """One control period of ``k`` steps with its gains set: the spin hold, then ``mj_step``."""
         if self._spin_count % self._spin_every == 0:
             self._hold_spin()
         self._spin_count += 1
         mujoco.mj_step(self.model, self.data, nstep=k)
-        imu = self._views["imu"]  # one internal sample per period
-        if imu is None:
-            self._imu_sum += self.data.sensordata[self._imu_adr]
-        else:
-            mujoco.mju_addTo(self._imu_sum, imu)  # a C call: after mj_step a numpy ufunc costs a few us
-        self._imu_n += 1
+
+    def _imu_state(self) -> tuple[float, np.ndarray, np.ndarray]:
+        """Time, the IMU sites' world quaternions ``(n, 4)`` and world velocities ``(n, 3)``, from qpos/qvel.
+
+        The joint state, not ``site_xmat``/``cvel``: after ``mj_step`` those still describe the
+        state before the last step's integration.
+        """
+        d = self.data
+        return float(d.time), _quat_mul(d.qpos[self._imu_qpos], self._imu_site_quat), d.qvel[self._imu_lin].copy()
 
     def imu(self) -> tuple[np.ndarray, np.ndarray]:
-        """True IMU signals averaged since the last call (one sample per control period).
+        """True IMU signals averaged since the last call: what a MEMS IMU's decimation filter outputs.
 
-        A MEMS IMU samples internally and its digital filter averages down to the output rate;
-        this is that boxcar over the control-period samples (the current value if none).
+        The mean angular rate is the rotation between the two calls over their interval (exact
+        for a constant rate), the mean specific force the change of the site's velocity over the
+        interval minus gravity, in the sensor frame at mid-interval.  Both follow from the joint
+        state, so integrating them reproduces the motion MuJoCo integrated.  With no time since
+        the last call: the current rate and the last interval's acceleration.
 
         Returns
         -------
@@ -662,11 +708,20 @@ class Robot:
         accel : (n_units, 3) float
             Specific force (acceleration minus gravity) in the sensor frame, m/s^2.
         """
-        v = self._imu_sum / self._imu_n if self._imu_n else self.data.sensordata[self._imu_adr]
-        self._imu_sum[:] = 0.0
-        self._imu_n = 0
-        v = v.reshape(self.config.n_units, 6)
-        return v[:, :3].copy(), v[:, 3:].copy()
+        t0, q0, v0 = self._imu_ref
+        t1, q1, v1 = self._imu_ref = self._imu_state()
+        span = t1 - t0
+        if span > 0.0:
+            rv = _quat_rotvec(_quat_mul(_quat_conj(q0), q1))  # in the sensor frame at t0
+            gyro = rv / span
+            self._imu_acc = (v1 - v0) / span
+            R = _quat_mat(_quat_mul(q0, _quat_exp(0.5 * rv)))
+        else:
+            R = _quat_mat(q1)
+            w_body = self.data.qvel[self._imu_ang]  # a free joint's angular velocity is in its body frame
+            gyro = np.einsum("kji,kj->ki", _quat_mat(self._imu_site_quat), w_body)
+        accel = np.einsum("kji,kj->ki", R, self._imu_acc - self.model.opt.gravity)
+        return gyro, accel
 
     def run(self, valves, ahead=None) -> None:
         """Run control periods back to back, ``valves`` ``(k, n_units, 2)``: one command per period.

@@ -159,3 +159,55 @@ def test_imu_reads_gravity_and_a_known_rotation():
     Rs = sim.data.site_xmat[sim.robot.idx.imu_sites].reshape(-1, 3, 3)
     up = np.einsum("kij,kj->ki", Rs, a)
     np.testing.assert_allclose(up, np.broadcast_to([0, 0, 9.81], up.shape), atol=0.2)
+
+
+def _rot(q, rv=None):
+    """Rotation matrix of a (w, x, y, z) quaternion, optionally composed with a rotation vector."""
+    w, x, y, z = q / np.linalg.norm(q)
+    Rq = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                   [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                   [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    if rv is None:
+        return Rq
+    th = np.linalg.norm(rv)
+    K = np.cross(np.eye(3), rv / max(th, 1e-300))
+    return Rq @ (np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K)
+
+
+def test_integrated_imu_reproduces_the_crawl():
+    """Strapdown integration of the true IMU signals follows the sites MuJoCo moved.
+
+    MuJoCo's own accelerometer (the forward pass's qacc) failed this: under implicitfast with
+    the threads' damping it integrated to 30-90 mm of error in 4 s of a pipe crawl.
+    """
+    from simdata import gait, worlds
+    from simdata.sim import Simulation
+
+    rc = R.RobotConfig(bumper_nodes=R.VERTICAL_BUMPERS)
+    sim = Simulation(worlds.make_world("pipe", seed=3), gait.TravellingWave(5, 0.6, 0.1, reverse=True), rc, settle=0.5)
+    sim.advance(1.0)
+    rb, d = sim.robot, sim.data
+    rb.imu()
+    _, q0, v0 = rb._imu_state()
+    pos = lambda: d.qpos[rb.idx.imu_qpos[:, None] + np.arange(3)].copy()
+    p_start = pos()
+    Rw = [_rot(q) for q in q0]
+    v, p = v0.copy(), np.zeros((5, 3))
+    dt = 0.02
+    for _ in range(100):
+        sim.advance(dt)
+        gyro, accel = rb.imu()
+        for u in range(5):
+            rv = gyro[u] * dt
+            a = _rot(np.r_[1.0, 0, 0, 0], 0.5 * rv) @ accel[u]
+            aw = Rw[u] @ a + rb.model.opt.gravity
+            p[u] += v[u] * dt + 0.5 * aw * dt * dt
+            v[u] += aw * dt
+            Rw[u] = Rw[u] @ _rot(np.r_[1.0, 0, 0, 0], rv)
+    moved = np.linalg.norm(pos() - p_start, axis=1)
+    err = np.linalg.norm(p - (pos() - p_start), axis=1)
+    assert moved.max() > 5e-3  # it crawled
+    assert err.max() < 2e-3, (err, moved)
+    _, q1, _ = rb._imu_state()
+    for u in range(5):
+        assert np.degrees(np.arccos(np.clip((np.trace(Rw[u].T @ _rot(q1[u])) - 1) / 2, -1, 1))) < 0.1
