@@ -236,22 +236,25 @@ class ImuModel:
     * **bias instability** as a random walk of the bias, sd ``*_bias_walk`` after one second
       (0.002 deg/s and 0.05 mg: some 10 deg/h and a few mg over a 10 min episode, the usual
       consumer-grade figures; the datasheet gives no Allan curve, so these are assumed);
-    * **quantisation and range**: 16-bit output over +-250 deg/s (LSB 0.0076 deg/s) and +-4 g
-      (LSB 0.12 mg), clipped to the range.
+    * **quantisation and range**: 16-bit output over the parts' widest ranges, +-2000 deg/s
+      (LSB 0.061 deg/s) and +-16 g (LSB 0.49 mg), clipped to the range.  A robot that falls down
+      a vertical shaft tumbles at up to 710 deg/s and hits the wall at up to 6.4 g (explore pipe
+      seed 212, 2026-12-17); +-250 deg/s and +-4 g clipped every fall, and an inertial estimate
+      of the fall with them.
 
-    The true signals come from MuJoCo's ``gyro`` and ``accelerometer`` sensors at the unit's IMU
-    site (``simdata.robot._add_imus``), averaged over each output period.  SI units inside:
-    rad/s and m/s^2.
+    The true signals are :meth:`simdata.robot.Robot.imu`: the IMU site's rotation and velocity
+    change over each output period (its mean rate and specific force).  SI units inside: rad/s
+    and m/s^2.
     """
 
     gyro_noise_density: float = 0.007 * DEG
     gyro_bias: float = 0.2 * DEG
     gyro_bias_walk: float = 0.002 * DEG
-    gyro_range: float = 250.0 * DEG
+    gyro_range: float = 2000.0 * DEG
     accel_noise_density: float = 160e-6 * G0
     accel_bias: float = 10e-3 * G0
     accel_bias_walk: float = 0.05e-3 * G0
-    accel_range: float = 4.0 * G0
+    accel_range: float = 16.0 * G0
     bits: int = 16
 
     def __post_init__(self) -> None:
