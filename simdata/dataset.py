@@ -119,8 +119,12 @@ FEATURES: dict[str, Feature] = {f.name: f for f in (
             "IMU gyro readings (simdata.sensors.ImuModel), sensor frame of the unit's IMU strut (simdata.robot._add_imus)"),
     Feature("imu/accel", "float32", ("T", "U", 3), "m/s^2",
             "IMU accelerometer readings: specific force (acceleration minus gravity), sensor frame"),
-    Feature("imu/gyro_true", "float32", ("T", "U", 3), "rad/s", "true angular velocity of the IMU strut, frame mean"),
-    Feature("imu/accel_true", "float32", ("T", "U", 3), "m/s^2", "true specific force at the IMU site, frame mean"),
+    Feature("imu/gyro_true", "float32", ("T", "U", 3), "rad/s",
+            "true angular velocity of the IMU strut, frame mean (its rotation over the frame / frame length; "
+            "simdata.robot.Robot.imu)"),
+    Feature("imu/accel_true", "float32", ("T", "U", 3), "m/s^2",
+            "true specific force at the IMU site, frame mean (velocity change over the frame / frame length, "
+            "minus gravity)"),
     Feature("contact_truth/unit_force", "float32", ("T", "U"), "N",
             "summed wall normal force on the unit (floor excluded; simdata.sim.Simulation.contact_truth)"),
     Feature("contact_truth/bilateral", "uint8", ("T", "U"), "1",
