@@ -41,7 +41,10 @@ from . import t6
 log = logging.getLogger(__name__)
 
 FORMAT = "tensegrity-crawl"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
+#: Older versions still read, and the features they may not give: version 2's ``imu/*`` came
+#: from MuJoCo's accelerometer, which does not integrate to the motion (docs/dataset.md, "Versioning").
+STALE_FEATURES: dict[int, tuple[str, ...]] = {2: ("imu/",)}
 INFO_FILE = "info.json"
 EPISODE_DIR = "episodes"
 SPLITS = ("train", "val", "test")
@@ -485,6 +488,9 @@ def init_dataset(root, generator: dict, rate_hz: float, n_units: int, sensor: di
         if not exist_ok:
             raise DatasetError(f"{root / INFO_FILE}: dataset already exists (use load_info to resume)")
         old = load_info(root)
+        if old["format_version"] != FORMAT_VERSION:
+            raise DatasetError(f"{root / INFO_FILE}: existing dataset is format_version {old['format_version']}, "
+                               f"this writer makes {FORMAT_VERSION}; cannot resume into it")
         for key in ("rate_hz", "n_units", "sensor"):
             if old[key] != info[key]:
                 raise DatasetError(f"{root / INFO_FILE}: existing dataset has {key} = {old[key]!r}, "
@@ -534,9 +540,9 @@ def load_info(root) -> dict:
         raise DatasetError(str(exc)) from None
     if not isinstance(info, dict) or info.get("format") != FORMAT:
         raise DatasetError(f"{path}: not a {FORMAT} dataset (format = {info.get('format') if isinstance(info, dict) else None!r})")
-    if info.get("format_version") != FORMAT_VERSION:
+    if info.get("format_version") != FORMAT_VERSION and info.get("format_version") not in STALE_FEATURES:
         raise DatasetError(f"{path}: unsupported format_version {info.get('format_version')!r} "
-                           f"(this reader handles {FORMAT_VERSION})")
+                           f"(this reader handles {_readable()})")
     missing = [k for k in _INFO_KEYS if k not in info]
     if missing:
         raise DatasetError(f"{path}: missing key(s) {', '.join(missing)}")
@@ -571,9 +577,19 @@ def _read_attrs(h5, path: Path) -> dict:
             out[key] = json.loads(str(raw))
         except json.JSONDecodeError:
             raise DatasetError(f"{path}: file attribute {key!r} is not JSON") from None
-    if out["format_version"] != FORMAT_VERSION:
-        raise DatasetError(f"{path}: unsupported format_version {out['format_version']!r} (this reader handles {FORMAT_VERSION})")
+    if out["format_version"] != FORMAT_VERSION and out["format_version"] not in STALE_FEATURES:
+        raise DatasetError(f"{path}: unsupported format_version {out['format_version']!r} (this reader handles {_readable()})")
     return out
+
+
+def _readable() -> str:
+    return ", ".join(str(v) for v in sorted({FORMAT_VERSION, *STALE_FEATURES}))
+
+
+def _stale(version, names) -> list:
+    """The requested features that a dataset of ``version`` may not give."""
+    prefixes = STALE_FEATURES.get(version, ())
+    return [n for n in names if n.startswith(prefixes)] if prefixes else []
 
 
 class Dataset:
@@ -632,7 +648,8 @@ class Dataset:
         index : int
             Episode index (``entry["index"]``).
         features : iterable of str, optional
-            Feature paths to read (default all of :data:`FEATURES`).
+            Feature paths to read (default all of :data:`FEATURES` this dataset's version gives:
+            a version-2 dataset has no usable ``imu/*``, and asking for them raises).
         verify : bool
             First check the file's sha256 against ``info.json`` (:class:`DatasetError` on a mismatch).
 
@@ -642,10 +659,18 @@ class Dataset:
             ``{path: np.ndarray}`` in the stored dtypes, plus ``"attrs"``: the parsed file
             attributes ``{"world", "gait", "robot", "episode", "format_version"}``.
         """
-        names = list(FEATURES) if features is None else list(features)
+        version = self.info["format_version"]
+        if features is None:
+            names = [n for n in FEATURES if not _stale(version, [n])]
+        else:
+            names = list(features)
         unknown = [n for n in names if n not in FEATURES]
         if unknown:
             raise DatasetError(f"{self.root}: unknown feature(s) {', '.join(unknown)}")
+        stale = _stale(version, names)
+        if stale:
+            raise DatasetError(f"{self.root}: {', '.join(stale)} of format_version {version} came from MuJoCo's "
+                               f"accelerometer, which does not integrate to the motion; regenerate the dataset")
         path = self.path(index)
         if verify:
             if not path.is_file():
@@ -732,9 +757,14 @@ def inspect_dataset(root, verify_checksums: bool = True) -> dict:
     info = load_info(root)
     info_path = root / INFO_FILE
     n_units = info["n_units"]
-    if info["features"] != feature_table(n_units):
-        diff = sorted(set(info["features"]) ^ set(FEATURES)) or [
-            n for n in FEATURES if info["features"].get(n) != FEATURES[n].to_info(n_units)]
+    def layout(table):  # descriptions may be reworded within a version; the layout may not
+        return {n: {k: v for k, v in e.items() if k != "description"} if isinstance(e, dict) else e
+                for n, e in table.items()}
+
+    if layout(info["features"]) != layout(feature_table(n_units)):
+        want = layout(feature_table(n_units))
+        have = layout(info["features"])
+        diff = sorted(set(have) ^ set(want)) or [n for n in want if have.get(n) != want[n]]
         raise DatasetError(f"{info_path}: feature table does not match format version {FORMAT_VERSION} "
                            f"(differs in {', '.join(diff)})")
     # split leak: entries and the splits block

@@ -226,3 +226,22 @@ def test_inspect_reports_geometry_shared_across_splits(tmp_path):
     write_info(tmp_path, info)
     shared = inspect_dataset(tmp_path)["shared_geometry"]
     assert shared == {"train&val": 0, "train&test": 1, "val&test": 0}
+
+
+def test_version_2_reads_without_its_imu(tmp_path):
+    """Version 2's IMU came from MuJoCo's accelerometer: still readable, but not its imu/* features."""
+    import h5py
+
+    info = make(tmp_path, n=1)
+    write_info(tmp_path, {**info, "format_version": 2})
+    e = info["episodes"][0]
+    with h5py.File(tmp_path / e["file"], "r+") as h5:
+        h5.attrs["format_version"] = "2"
+    ds = Dataset(tmp_path)
+    got = ds.load(e["index"], ["thread/reading", "nodes/world"])
+    assert got["attrs"]["format_version"] == 2 and got["thread/reading"].shape[0] == T
+    assert not any(k.startswith("imu/") for k in ds.load(e["index"]))
+    with pytest.raises(DatasetError, match="imu/accel of format_version 2 came from MuJoCo's accelerometer"):
+        ds.load(e["index"], ["time", "imu/accel"])
+    with pytest.raises(DatasetError, match="format_version 2, this writer makes 3; cannot resume"):
+        init_dataset(tmp_path, {}, RATE, U, info["sensor"], exist_ok=True)
