@@ -47,44 +47,6 @@ SPIN_PERIOD = 0.02
 IMU_STRUT = t6.IMU_STRUT  # defined with the topology
 
 
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of ``(..., 4)`` quaternions (w, x, y, z), MuJoCo's convention."""
-    aw, av = a[..., :1], a[..., 1:]
-    bw, bv = b[..., :1], b[..., 1:]
-    return np.concatenate([aw * bw - np.sum(av * bv, axis=-1, keepdims=True),
-                           aw * bv + bw * av + np.cross(av, bv)], axis=-1)
-
-
-def _quat_conj(q: np.ndarray) -> np.ndarray:
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
-
-
-def _quat_rotvec(q: np.ndarray) -> np.ndarray:
-    """Rotation vector ``(..., 3)`` of unit quaternions ``(..., 4)`` (the shorter way round)."""
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    q = np.where(q[..., :1] < 0.0, -q, q)
-    s = np.linalg.norm(q[..., 1:], axis=-1, keepdims=True)
-    angle = 2.0 * np.arctan2(s, q[..., :1])
-    scale = np.where(s > 1e-12, angle / np.maximum(s, 1e-300), 2.0)
-    return q[..., 1:] * scale
-
-
-def _quat_exp(rv: np.ndarray) -> np.ndarray:
-    """Unit quaternion ``(..., 4)`` of rotation vectors ``(..., 3)``."""
-    a = np.linalg.norm(rv, axis=-1, keepdims=True)
-    k = np.where(a > 1e-12, np.sin(0.5 * a) / np.maximum(a, 1e-300), 0.5)
-    return np.concatenate([np.cos(0.5 * a), rv * k], axis=-1)
-
-
-def _quat_mat(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(..., 3, 3)`` of quaternions ``(..., 4)`` (normalised first)."""
-    w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1)], axis=-2)
-
-
 @dataclasses.dataclass(frozen=True)
 class RobotConfig:
     """Everything the builder needs; validated on construction.
@@ -690,7 +652,11 @@ class Robot:
         state before the last step's integration.
         """
         d = self.data
-        return float(d.time), _quat_mul(d.qpos[self._imu_qpos], self._imu_site_quat), d.qvel[self._imu_lin].copy()
+        qpos = d.qpos[self._imu_qpos]
+        q = np.empty_like(qpos)
+        for k in range(len(q)):
+            mujoco.mju_mulQuat(q[k], qpos[k], self._imu_site_quat[k])
+        return float(d.time), q, d.qvel[self._imu_lin].copy()
 
     def imu(self) -> tuple[np.ndarray, np.ndarray]:
         """True IMU signals averaged since the last call: what a MEMS IMU's decimation filter outputs.
@@ -711,16 +677,26 @@ class Robot:
         t0, q0, v0 = self._imu_ref
         t1, q1, v1 = self._imu_ref = self._imu_state()
         span = t1 - t0
+        n = len(q1)
+        gyro, accel = np.empty((n, 3)), np.empty((n, 3))
+        qm, qc = np.empty(4), np.empty(4)
         if span > 0.0:
-            rv = _quat_rotvec(_quat_mul(_quat_conj(q0), q1))  # in the sensor frame at t0
-            gyro = rv / span
             self._imu_acc = (v1 - v0) / span
-            R = _quat_mat(_quat_mul(q0, _quat_exp(0.5 * rv)))
-        else:
-            R = _quat_mat(q1)
-            w_body = self.data.qvel[self._imu_ang]  # a free joint's angular velocity is in its body frame
-            gyro = np.einsum("kji,kj->ki", _quat_mat(self._imu_site_quat), w_body)
-        accel = np.einsum("kji,kj->ki", R, self._imu_acc - self.model.opt.gravity)
+        force = self._imu_acc - self.model.opt.gravity
+        # per unit, MuJoCo's quaternion routines: a few us in all, where numpy's small-array calls cost ~170 us
+        for k in range(n):
+            if span > 0.0:
+                mujoco.mju_subQuat(gyro[k], q1[k], q0[k])  # q0 * exp(gyro) = q1: rotation in the sensor frame at t0
+                qm[:] = q0[k]
+                mujoco.mju_quatIntegrate(qm, gyro[k], 0.5)  # mid-interval attitude
+                gyro[k] /= span
+            else:
+                qm[:] = q1[k]
+                w = self.data.qvel[self._imu_ang[k]]  # a free joint's angular velocity is in its body frame
+                mujoco.mju_negQuat(qc, self._imu_site_quat[k])
+                mujoco.mju_rotVecQuat(gyro[k], w, qc)
+            mujoco.mju_negQuat(qc, qm)
+            mujoco.mju_rotVecQuat(accel[k], force[k], qc)
         return gyro, accel
 
     def run(self, valves, ahead=None) -> None:
