@@ -199,10 +199,8 @@ class RobotIndex:
     node_of_geom : dict[int, tuple[int, int]]
         Tip/bumper geom id -> (unit, node).
     imu_sites : (n,) int
-    imu_bodies : (n,) int
-        The strut body carrying each unit's IMU site (at the body's origin).
     imu_dofs : (n,) int
-        First dof of that body's free joint (linear velocity in the world, then angular in the body).
+        First dof of the free joint of the strut body carrying each unit's IMU site (at the body's origin) (linear velocity in the world, then angular in the body).
     imu_qpos : (n,) int
         First ``qpos`` address of that joint (position, then the body's quaternion).
     """
@@ -216,7 +214,6 @@ class RobotIndex:
     bumper_geoms: np.ndarray
     node_of_geom: dict
     imu_sites: np.ndarray
-    imu_bodies: np.ndarray
     imu_dofs: np.ndarray
     imu_qpos: np.ndarray
 
@@ -429,10 +426,9 @@ def index_model(model: mujoco.MjModel, n_units: int) -> RobotIndex:
         bumpers.append(row)
         geoms += [mujoco.mj_name2id(model, o.mjOBJ_GEOM, _name(k, f"rod{s}")) for s in t6.STRUT_NAMES]
     imu_sites = ids(o.mjOBJ_SITE, [_name(k, "imu") for k in range(n_units)])
-    imu_bodies = model.site_bodyid[imu_sites]
-    imu_joints = model.body_jntadr[imu_bodies]
+    imu_joints = model.body_jntadr[model.site_bodyid[imu_sites]]
     return RobotIndex(
-        imu_sites=imu_sites, imu_bodies=imu_bodies, imu_dofs=model.jnt_dofadr[imu_joints],
+        imu_sites=imu_sites, imu_dofs=model.jnt_dofadr[imu_joints],
         imu_qpos=model.jnt_qposadr[imu_joints],
         strut_bodies=strut, node_sites=sites,
         thread_tendons=np.array([ids(o.mjOBJ_TENDON, r) for r in thr]),
