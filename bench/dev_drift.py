@@ -43,7 +43,10 @@ def main(argv=None) -> dict:
     for item in args.smoother:
         name, _, value = item.partition("=")
         default = getattr(SM.SmootherConfig(), name)
-        overrides[name] = value.lower() in ("1", "true", "yes") if isinstance(default, bool) else type(default)(value)
+        if isinstance(default, bool):
+            overrides[name] = value.lower() in ("1", "true", "yes")
+        else:  # numeric fields; a None default (the gyro bias figures) takes a float
+            overrides[name] = float(value) if default is None else type(default)(value)
     shapes_kind = "true" if args.true_shapes else "recognised"
     models: dict = {}
     if args.pad_models is not None:  # predict_pads looks models up in this cache first

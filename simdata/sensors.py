@@ -239,8 +239,7 @@ class ImuModel:
     * **quantisation and range**: 16-bit output over the parts' widest ranges, +-2000 deg/s
       (LSB 0.061 deg/s) and +-16 g (LSB 0.49 mg), clipped to the range.  A robot that falls down
       a vertical shaft tumbles at up to 710 deg/s and hits the wall at up to 6.4 g (explore pipe
-      seed 212, 2026-12-17); +-250 deg/s and +-4 g clipped every fall, and an inertial estimate
-      of the fall with them.
+      seed 212, 2026-12-17); +-250 deg/s and +-4 g clipped every fall.
 
     The true signals are :meth:`simdata.robot.Robot.imu`: the IMU site's rotation and velocity
     change over each output period (its mean rate and specific force).  SI units inside: rad/s

@@ -161,24 +161,24 @@ def test_imu_reads_gravity_and_a_known_rotation():
     np.testing.assert_allclose(up, np.broadcast_to([0, 0, 9.81], up.shape), atol=0.2)
 
 
-def _rot(q, rv=None):
-    """Rotation matrix of a (w, x, y, z) quaternion, optionally composed with a rotation vector."""
-    w, x, y, z = q / np.linalg.norm(q)
-    Rq = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                   [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                   [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-    if rv is None:
-        return Rq
+def _quat_mat(q):
+    R = np.zeros(9)
+    mujoco.mju_quat2Mat(R, np.asarray(q, dtype=float))
+    return R.reshape(3, 3)
+
+
+def _rotvec_mat(rv):
+    q = np.zeros(4)
     th = np.linalg.norm(rv)
-    K = np.cross(np.eye(3), rv / max(th, 1e-300))
-    return Rq @ (np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K)
+    mujoco.mju_axisAngle2Quat(q, rv / th if th > 0 else np.array([1.0, 0, 0]), th)
+    return _quat_mat(q)
 
 
 def test_integrated_imu_reproduces_the_crawl():
     """Strapdown integration of the true IMU signals follows the sites MuJoCo moved.
 
     MuJoCo's own accelerometer (the forward pass's qacc) failed this: under implicitfast with
-    the threads' damping it integrated to 30-90 mm of error in 4 s of a pipe crawl.
+    the threads' damping this same integration of it erred 136-527 mm per unit (the tree at 137eb41).
     """
     from simdata import gait, worlds
     from simdata.sim import Simulation
@@ -191,7 +191,7 @@ def test_integrated_imu_reproduces_the_crawl():
     _, q0, v0 = rb._imu_state()
     pos = lambda: d.qpos[rb.idx.imu_qpos[:, None] + np.arange(3)].copy()
     p_start = pos()
-    Rw = [_rot(q) for q in q0]
+    Rw = [_quat_mat(q) for q in q0]
     v, p = v0.copy(), np.zeros((5, 3))
     dt = 0.02
     for _ in range(100):
@@ -199,15 +199,15 @@ def test_integrated_imu_reproduces_the_crawl():
         gyro, accel = rb.imu()
         for u in range(5):
             rv = gyro[u] * dt
-            a = _rot(np.r_[1.0, 0, 0, 0], 0.5 * rv) @ accel[u]
+            a = _rotvec_mat(0.5 * rv) @ accel[u]  # the reading is in the mid-interval attitude
             aw = Rw[u] @ a + rb.model.opt.gravity
             p[u] += v[u] * dt + 0.5 * aw * dt * dt
             v[u] += aw * dt
-            Rw[u] = Rw[u] @ _rot(np.r_[1.0, 0, 0, 0], rv)
+            Rw[u] = Rw[u] @ _rotvec_mat(rv)
     moved = np.linalg.norm(pos() - p_start, axis=1)
     err = np.linalg.norm(p - (pos() - p_start), axis=1)
     assert moved.max() > 5e-3  # it crawled
     assert err.max() < 2e-3, (err, moved)
     _, q1, _ = rb._imu_state()
     for u in range(5):
-        assert np.degrees(np.arccos(np.clip((np.trace(Rw[u].T @ _rot(q1[u])) - 1) / 2, -1, 1))) < 0.1
+        assert np.degrees(np.arccos(np.clip((np.trace(Rw[u].T @ _quat_mat(q1[u])) - 1) / 2, -1, 1))) < 0.1
