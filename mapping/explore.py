@@ -288,6 +288,9 @@ def load_episode(data, index: int) -> dict:
     fields = {f.name for f in dataclasses.fields(RobotConfig)}
     robot = {k: tuple(v) if isinstance(v, list) else v for k, v in attrs["robot"].items() if k in fields}
     where = ds.path(index)
+    if "imu/accel" not in a or "imu/gyro" not in a:
+        raise dataset.DatasetError(f"{where}: no imu/accel and imu/gyro (a format-{ds.info.get('format_version')} "
+                                   f"dataset, recorded before the true IMU): re-record the episode")
     try:
         world = worlds.world_from_dict(attrs["world"])
         rconf = RobotConfig(**robot)

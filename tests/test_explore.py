@@ -85,6 +85,24 @@ def test_run_and_report_fail_in_one_line_on_corrupt_files(tmp_path, tiny_model, 
     capsys.readouterr()
     ep = next((out / "episode" / "episodes").glob("*.h5"))
     data = ep.read_bytes()
+    # a format-2 episode (its IMU was MuJoCo's accelerometer, not read): one line, not a KeyError
+    import shutil
+
+    import h5py
+
+    from simdata.dataset import write_info
+    from simdata.io import sha256
+
+    old = tmp_path / "v2"
+    shutil.copytree(out / "episode", old)
+    with h5py.File(old / "episodes" / ep.name, "r+") as h5:
+        h5.attrs["format_version"] = "2"
+    info = json.loads((old / "info.json").read_text())
+    info["episodes"][0]["sha256"] = sha256(old / "episodes" / ep.name)
+    write_info(old, {**info, "format_version": 2})
+    assert mapping_main(["run", "--data", str(old), "--out", str(tmp_path / "r2"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "no imu/accel" in err and "format-2" in err
     ep.write_bytes(data[: len(data) // 2])  # truncated
     assert mapping_main(["run", "--data", str(out / "episode"), "--out", str(tmp_path / "r"), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip()
