@@ -4,9 +4,11 @@ The set of ``docs/mapping.md`` ("The development crawls"), recorded as ``mapping
 them (six pads, explore gait and sensors) but not mapped: the cave and pipe of seed 100 at 150 s
 and 250 s, and of seeds 101 and 102 at 250 s (D3's two val crawls come with D3 itself).  Each goes
 to ``OUT/dev-<world><seed>-<seconds>/episode`` (a one-episode dataset for ``mapping run`` or the
-smoother directly); existing ones are kept, so a run resumes.
+smoother directly); existing ones are kept, so a run resumes.  ``--falls`` records instead the
+fall crawls (explore pipes of seeds 212, 220 and 224, 150 s: each holds a shaft going down, and
+the robot falls 0.2-1 m in it), on which fall handling is developed; like the others, never scored.
 
-    .venv/bin/python bench/dev_crawls.py OUT [--workers 2]
+    .venv/bin/python bench/dev_crawls.py OUT [--workers 2] [--falls]
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from pathlib import Path
 
 CRAWLS = [("cave", 100, 150.0), ("pipe", 100, 150.0), ("cave", 100, 250.0), ("pipe", 100, 250.0),
           ("cave", 101, 250.0), ("pipe", 101, 250.0), ("cave", 102, 250.0), ("pipe", 102, 250.0)]
+FALL_CRAWLS = [("pipe", 212, 150.0), ("pipe", 220, 150.0), ("pipe", 224, 150.0)]
 
 
 def record_one(out: Path, world: str, seed: int, seconds: float) -> Path:
@@ -36,8 +39,10 @@ def main(argv=None) -> list:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", type=Path)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--falls", action="store_true", help="record the fall crawls instead")
     a = ap.parse_args(argv)
-    jobs = [(a.out / f"dev-{w}{s}-{int(t)}", w, s, t) for w, s, t in CRAWLS]
+    prefix, crawls = ("fall", FALL_CRAWLS) if a.falls else ("dev", CRAWLS)
+    jobs = [(a.out / f"{prefix}-{w}{s}-{int(t)}", w, s, t) for w, s, t in crawls]
     with ProcessPoolExecutor(max_workers=max(1, a.workers)) as pool:
         done = list(pool.map(record_one, *zip(*jobs)))
     for d in done:
