@@ -30,6 +30,7 @@ def main(argv=None) -> dict:
     from mapping import motion as MO
     from mapping import smoother as SM
     from mapping.contact_detect import load_default_detector
+    from simdata.sensors import ImuModel
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("episodes", nargs="+", help="dataset folders, DIR or DIR#INDEX (default index 0)")
@@ -69,6 +70,8 @@ def main(argv=None) -> dict:
         else:
             shapes, sigma = X.recognise(recognizer, rec["readings"], rec["valves"])
         err = 1000 * float(np.linalg.norm(shapes - rec["shapes_true"], axis=-1).mean())
+        if imu and rec["imu_model"]:
+            imu["imu_model"] = ImuModel(**rec["imu_model"])
         odo = SM.smooth(shapes, contact, rec["R"][0], rec["t"][0], rate, pads=pads, node_sigma=sigma,
                         **imu, config=SM.SmootherConfig(pad_reach=X.EFFECTIVE_PAD_REACH, **overrides))
         score = E.M.score_trajectory(X.body_path(odo.nodes, rec["period"], rate), X.body_path(rec["nodes"], rec["period"], rate))

@@ -438,8 +438,9 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
         return learned[key]
 
     def smoother_of(shapes, grip_name, imu, gyro=False, motion=False, map_factors=False, node_sigma=None,
-                    which="true"):
-        cfg = SM.SmootherConfig(use_gyro=gyro, map_factors=map_factors, pad_reach=EFFECTIVE_PAD_REACH)
+                    which="true", chain=True):
+        cfg = SM.SmootherConfig(use_gyro=gyro, map_factors=map_factors, pad_reach=EFFECTIVE_PAD_REACH,
+                                imu_chain=chain)
         return SM.smooth(shapes, contact[grip_name], rec["R"][0], rec["t"][0], rate, node_sigma=node_sigma,
                          gyro=rec["imu_gyro"] if imu else None, accel=rec["imu_accel"] if imu else None,
                          imu_model=imu_model, pads=predicted("pad", imu, "recognised" if which == "estimated" else "true"),
@@ -498,17 +499,18 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     nodes_cloud = surface(rec["nodes"])
     tn_run, _, _, _ = score("true nodes", nodes_cloud, traj_true)
     results["true_nodes"] = tn_run["metrics"]
-    # today's chaining (valve grip, no IMU), then contact-gated, then + IMU tilt; true contact as oracle
     # the ablation: today's chaining (valve grip, no IMU), contact-gated chaining (+ accelerometer tilt),
-    # then the smoother with the learned pad model (+ tilt, + gyro yaw with bias states, + learned motion,
-    # + follow-the-leader map factors)
+    # then the smoother with the learned pad model (+ the preintegrated IMU chain, + gyro yaw with bias
+    # states, + learned motion, + follow-the-leader map factors; the headline with the tilt factor
+    # instead of the chain, as before 2026-12-17); true contact as oracle
     variants = {"": ("chain", "valves", False), "_settle": ("chain", "settle", False),
                 "_settle_imu": ("chain", "settle", True), "_learned": ("chain", "learned", False),
                 "_learned_imu": ("chain", "learned", True), "_smoother": ("smoother", "learned", False),
                 "_smoother_imu": ("smoother", "learned", True), "_smoother_imu_gyro": ("smoother_gyro", "learned", True),
                 "_smoother_imu_motion": ("smoother_motion", "learned", True),
                 "_smoother_map": ("smoother_map", "learned", False),
-                "_smoother_imu_map": ("smoother_map", "learned", True)}
+                "_smoother_imu_map": ("smoother_map", "learned", True),
+                "_smoother_imu_map_tilt": ("smoother_map_tilt", "learned", True)}
     if ablation == "light":
         variants = {k: v for k, v in variants.items() if k in ("", "_smoother_imu", "_smoother_imu_map")}
 
@@ -516,8 +518,9 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
         if kind == "chain":
             return odometry_of(which, shapes, g, imu)
         return smoother_of(shapes, g, imu, gyro=kind == "smoother_gyro", motion=kind == "smoother_motion",
-                           map_factors=kind == "smoother_map", node_sigma=sigma_est if which == "estimated" else None,
-                           which=which)
+                           map_factors=kind.startswith("smoother_map"),
+                           node_sigma=sigma_est if which == "estimated" else None, which=which,
+                           chain=kind != "smoother_map_tilt")
 
     if progress:
         progress("odometry variants", 0.0)

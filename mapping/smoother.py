@@ -54,6 +54,19 @@ WAIST_NODES = np.asarray(WAIST, dtype=np.int64)
 """The pad nodes of the pad factors (the waist, which carries the bumpers)."""
 _BIAS_KEY0 = 10**9
 _SPIN_KEY0 = 2 * 10**9
+_IMUX_KEY0 = 3 * 10**9  # IMU chain: the IMU's own pose per unit and IMU keyframe
+_IMUV_KEY0 = 4 * 10**9  # its velocity
+_IMUB_KEY0 = 5 * 10**9  # its accelerometer and gyro bias (gtsam.imuBias.ConstantBias) per bias segment
+_UNIT_STRIDE = 10**8  # key offset between units in the IMU key ranges
+
+
+def _kind(k: int) -> str:
+    """The type of variable ``k`` (key ranges above)."""
+    for k0, name in ((_IMUB_KEY0, "imu_bias"), (_IMUV_KEY0, "velocity"), (_IMUX_KEY0, "imu_pose"),
+                     (_SPIN_KEY0, "spin"), (_BIAS_KEY0, "gyro_bias")):
+        if k >= k0:
+            return name
+    return "pose"
 
 
 class SmootherError(RuntimeError):
@@ -112,6 +125,31 @@ class SmootherConfig:
     shape) and did not help; see ``docs/mapping.md`` for the held-out ablation."""
     spin_sigma: float = 10.0 * DEG
     """Prior sigma of the IMU strut's spin about its axis, as seen in yaw (held by a torsional spring), rad."""
+    imu_chain: bool = True
+    """Preintegrated IMU chain (GTSAM ``ImuFactor``, as visual-inertial smoothers do) instead of the
+    tilt factor: per unit and IMU keyframe (every ``imu_interval_s``) the IMU's own pose, velocity
+    and a bias (accelerometer and gyro, constant over ``bias_segment_s``, random walk between),
+    linked to the unit's pose through the recognised shape with the strut's spin about its own
+    axis left free.  It sees the slides that no pad factor sees (``docs/mapping.md``)."""
+    imu_noise_scale: float = 3.0
+    """Factor on the IMU model's noise densities in the preintegration: the frame-mean IMU against
+    the preintegration's piecewise-constant samples, and conditioning (at 1, iSAM2 met
+    indeterminate systems on 12 of 30 unit runs of ``bench/fall_imu_chain.py``; at 3 on none)."""
+    imu_integration_sigma: float = 3e-4
+    """Integration sigma of the preintegration, m/s^2 (as ``imu_noise_scale``)."""
+    imu_link_sigma: float = 3e-3
+    """IMU pose against unit pose + recognised shape: position sigma of the IMU site, m."""
+    imu_link_rot_sigma: float = 2.0 * DEG
+    """... and of the strut's direction, rad."""
+    imu_link_spin_sigma: float = 0.3
+    """... and of the strut's spin about its own axis (held by a torsional spring), rad."""
+    imu_chain_tilt: bool = False
+    """With the chain, keep the tilt factor too (it counts the accelerometer's gravity twice)."""
+    imu_free_robust: bool = True
+    """With the chain, the constant-pose prior behind the robust kernel too (a falling unit moves).
+    Chosen with ``imu_chain`` on the development and fall crawls (``docs/mapping.md``)."""
+    imu_velocity_sigma: float = 2.0
+    """A weak zero-velocity prior on every IMU velocity (regularises; falls stay below 2 m/s), m/s."""
     gyro_bias_sigma: float | None = None
     """Prior sigma of each gyro bias, rad/s (default: the IMU model's turn-on bias)."""
     gyro_bias_walk: float | None = None
@@ -152,7 +190,8 @@ class SmootherConfig:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if (v is None and f.name.startswith("gyro_bias")) or f.name in ("use_gyro", "pad_slip", "kernel",
-                                                                                  "map_factors"):
+                                                                                  "map_factors", "imu_chain", "imu_free_robust",
+                                                                                  "imu_chain_tilt"):
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"SmootherConfig.{f.name} must be a finite number >= 0, got {v!r}")
@@ -160,7 +199,9 @@ class SmootherConfig:
             raise ValueError(f"SmootherConfig.kernel must be 'huber' or 'cauchy', got {self.kernel!r}")
         for name in ("keyframe_rate", "node_sigma", "pad_sigma", "free_sigma", "free_rot_sigma", "gravity_sigma",
                      "gyro_sigma", "spin_sigma", "imu_interval_s", "relinearize_threshold", "map_every_s", "map_sigma",
-                     "map_radius", "bias_segment_s", "huber_k", "update_every_s", "segment_s", "recognizer_sigma_scale"):
+                     "map_radius", "bias_segment_s", "huber_k", "update_every_s", "segment_s", "recognizer_sigma_scale",
+                     "imu_noise_scale", "imu_integration_sigma", "imu_link_sigma", "imu_link_rot_sigma",
+                     "imu_link_spin_sigma", "imu_velocity_sigma"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"SmootherConfig.{name} must be > 0")
 
@@ -481,6 +522,8 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
         cov_p[..., :3, :3] += np.eye(3) * cfg.pad_rot_sigma**2
     p_int = np.stack([contact[idx[j - 1]:idx[j] + 1].min(axis=0) for j in range(1, K)]) if K > 1 else np.zeros((0, U))
     free = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, cfg.free_rot_sigma), np.full(3, cfg.free_sigma)])
+    if gyro is not None and cfg.imu_chain and cfg.imu_free_robust:
+        free = robust(free)  # the chain sees falls: let them move a unit that nothing holds
     use_imu = gyro is not None
     if use_imu:
         gyro = np.asarray(gyro, dtype=float)
@@ -513,9 +556,14 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
 
         def add_imu(j, u):
             lo, hi = idx[j - m_imu] + 1, idx[j] + 1
-            f = accel[lo:hi, u].mean(axis=0)
-            cos = float(f[0] / max(np.linalg.norm(f), 1e-9))  # strut axis . up (the sensor's x is the strut)
-            graph.add(gtsam.CustomFactor(grav, [key(j, u)], _gravity_error(strut[j, u], cos)))
+            if chain is not None:
+                chain.add(j, u)
+            if chain is None or cfg.imu_chain_tilt:
+                f = accel[lo:hi, u].mean(axis=0)
+                cos = float(f[0] / max(np.linalg.norm(f), 1e-9))  # strut axis . up (the sensor's x is the strut)
+                graph.add(gtsam.CustomFactor(grav, [key(j, u)], _gravity_error(strut[j, u], cos)))
+            if chain is not None and not cfg.use_gyro:
+                return
             seg = (j - 1) // seg_len
             bk = _BIAS_KEY0 + u * 100000 + seg
             if bk not in bias_seen:
@@ -533,6 +581,10 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
             graph.add(gtsam.CustomFactor(yaw_model, [key(j - m_imu, u), key(j, u), bk, spin_key(u, j - m_imu),
                                                      spin_key(u, j)], _yaw_error(yaw, up_dt)))
 
+    chain = None
+    if use_imu and cfg.imu_chain:
+        chain = _ImuChain(cfg, gtsam, S, idx, gyro, accel, rate, m_imu, imu_model, key,
+                          lambda: graph, lambda: values, robust)
     map_links: dict = {}
     for link in _map or ():
         map_links.setdefault(link[0], []).append(link)
@@ -549,6 +601,9 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
     if use_imu and cfg.use_gyro:
         for u in range(U):
             add_spin(u, 0)
+    if chain is not None:
+        for u in range(U):
+            chain.start(u, est[key(0, u)])
     for k in range(U - 1):
         graph.add(gtsam.BetweenFactorPose3(key(0, k), key(0, k + 1), gtsam.Pose3(Zj[0, k]),
                                            gtsam.noiseModel.Gaussian.Information(Ij[0, k])))
@@ -588,6 +643,8 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
             graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
             for u in range(U):
                 est[key(j, u)] = solver.pose(key(j, u))
+            if chain is not None:
+                chain.refresh(solver)
             if progress:
                 progress(j / (K - 1))
     if use_imu or motion is not None:
@@ -611,6 +668,113 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
     anchor[0] = -1
     return OdometryResult(R=R, t=t, nodes=frames.to_world(shapes, R, t), anchor=anchor,
                           held=(contact >= cfg.min_contact).any(axis=1))
+
+
+class _ImuChain:
+    """The preintegrated IMU chain of :func:`smooth` (``SmootherConfig.imu_chain``), per unit.
+
+    Variables: the IMU's own pose (``_IMUX_KEY0``) and velocity (``_IMUV_KEY0``) at every IMU
+    keyframe, and a ``ConstantBias`` (``_IMUB_KEY0``) per unit and bias segment.  Factors:
+    GTSAM's ``ImuFactor`` between consecutive IMU keyframes (the readings of the frames between
+    them, preintegrated), a link from the unit pose to the IMU pose through the shape's spin-free
+    sensor frame (:func:`simdata.frames.imu_axes`; spin about the strut left loose), a weak
+    zero-velocity prior, the turn-on bias prior and the bias random walk.  New states are
+    predicted from the latest estimate (:meth:`refresh` after every solver update).
+    """
+
+    def __init__(self, cfg, gtsam, S, idx, gyro, accel, rate, m_imu, imu_model, key, graph, values, robust):
+        from simdata.robot import GRAVITY
+
+        self.cfg, self.gtsam, self.S, self.idx, self.gyro, self.accel = cfg, gtsam, S, idx, gyro, accel
+        self.dt, self.m, self.key, self.graph, self.values = 1.0 / rate, m_imu, key, graph, values
+        a, b = STRUTS[STRUT_NAMES.index(IMU_STRUT)]
+        self.a, self.b = a, b
+        p = gtsam.PreintegrationParams.MakeSharedU(GRAVITY)
+        im = imu_model
+        g_nd = max(im.gyro_noise_density if im is not None else 0.007 * DEG, 1e-5)
+        a_nd = max(im.accel_noise_density if im is not None else 160e-6 * GRAVITY, 1e-4)
+        p.setGyroscopeCovariance(np.eye(3) * (cfg.imu_noise_scale * g_nd) ** 2)
+        p.setAccelerometerCovariance(np.eye(3) * (cfg.imu_noise_scale * a_nd) ** 2)
+        p.setIntegrationCovariance(np.eye(3) * cfg.imu_integration_sigma ** 2)
+        self.params = p
+        a_bias = im.accel_bias if im is not None else 0.01 * GRAVITY
+        g_bias = im.gyro_bias if im is not None else 0.2 * DEG
+        a_walk = im.accel_bias_walk if im is not None else 0.05e-3 * GRAVITY
+        g_walk = im.gyro_bias_walk if im is not None else 0.002 * DEG
+        sq = math.sqrt(cfg.bias_segment_s)
+        self.bias_prior = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, max(a_bias, 1e-6)), np.full(3, max(g_bias, 1e-7))])
+        self.bias_walk = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, max(a_walk * sq, 1e-6)),
+                                                               np.full(3, max(g_walk * sq, 1e-7))])
+        # robust: a Gaussian link carried the chain's errors into the unit poses on the development
+        # crawls (mean drift 19.9 against 9.2 %, docs/mapping.md)
+        self.link = robust(gtsam.noiseModel.Diagonal.Sigmas(np.r_[cfg.imu_link_spin_sigma, cfg.imu_link_rot_sigma,
+                                                                  cfg.imu_link_rot_sigma, np.full(3, cfg.imu_link_sigma)]))
+        self.v_reg = gtsam.noiseModel.Isotropic.Sigma(3, cfg.imu_velocity_sigma)
+        self.seg_len = max(1, int(round(cfg.bias_segment_s * cfg.keyframe_rate)))
+        self.nav: dict = {}  # unit -> (j, Pose3, velocity, ConstantBias) of its latest IMU keyframe
+
+    def _mount(self, j, u):
+        """The IMU frame in the unit frame at keyframe ``j`` from the shape (no spin): a Pose3."""
+        s = self.S[j, u]
+        ax = frames.imu_axes(s[self.a], s[self.b], np.zeros(3), np.array([0.0, 0.0, 1.0]))
+        return self.gtsam.Pose3(self.gtsam.Rot3(ax), 0.5 * (s[self.a] + s[self.b]))
+
+    def _keys(self, j, u):
+        return _IMUX_KEY0 + u * _UNIT_STRIDE + j, _IMUV_KEY0 + u * _UNIT_STRIDE + j
+
+    def _bias_key(self, j, u):
+        return _IMUB_KEY0 + u * _UNIT_STRIDE + max(0, j - 1) // self.seg_len
+
+    def start(self, u, pose):
+        """The first IMU state of unit ``u`` at keyframe 0, the unit at ``pose``: spin from the measured gravity."""
+        gtsam = self.gtsam
+        X = pose.compose(self._mount(0, u))
+        f = self.accel[: max(1, self.idx[min(self.m, len(self.idx) - 1)] + 1), u].mean(axis=0)
+        up = X.rotation().matrix().T @ np.array([0.0, 0.0, 1.0])
+        # the spin about the strut (x) that turns the nominal up onto the measured one: Rx(s)^T turns
+        # a vector's angle atan2(z, y) by -s
+        spin = math.atan2(up[2], up[1]) - math.atan2(f[2], f[1])
+        X = X.compose(gtsam.Pose3(gtsam.Rot3.Rx(spin), np.zeros(3)))
+        xk, vk = self._keys(0, u)
+        bk = self._bias_key(0, u)
+        g, v = self.graph(), self.values()
+        v.insert(xk, X)
+        v.insert(vk, np.zeros(3))
+        v.insert(bk, gtsam.imuBias.ConstantBias())
+        g.add(gtsam.PriorFactorVector(vk, np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, 0.05)))
+        g.add(gtsam.PriorFactorConstantBias(bk, gtsam.imuBias.ConstantBias(), self.bias_prior))
+        g.add(gtsam.BetweenFactorPose3(self.key(0, u), xk, self._mount(0, u), self.link))
+        self.nav[u] = (0, X, np.zeros(3), gtsam.imuBias.ConstantBias())
+
+    def add(self, j, u):
+        """The chain of unit ``u`` from its last IMU keyframe to keyframe ``j``."""
+        gtsam = self.gtsam
+        j0, X0, V0, b0 = self.nav[u]
+        pim = gtsam.PreintegratedImuMeasurements(self.params, b0)
+        for f in range(self.idx[j0] + 1, self.idx[j] + 1):
+            pim.integrateMeasurement(self.accel[f, u], self.gyro[f, u], self.dt)
+        (x0, v0), (xk, vk) = self._keys(j0, u), self._keys(j, u)
+        b_prev, bk = self._bias_key(j0, u), self._bias_key(j, u)
+        g, v = self.graph(), self.values()
+        if bk != b_prev:
+            v.insert(bk, b0)
+            g.add(gtsam.BetweenFactorConstantBias(b_prev, bk, gtsam.imuBias.ConstantBias(), self.bias_walk))
+        g.add(gtsam.ImuFactor(x0, v0, xk, vk, bk, pim))
+        g.add(gtsam.PriorFactorVector(vk, np.zeros(3), self.v_reg))
+        g.add(gtsam.BetweenFactorPose3(self.key(j, u), xk, self._mount(j, u), self.link))
+        ns = pim.predict(gtsam.NavState(X0, V0), b0)
+        v.insert(xk, ns.pose())
+        v.insert(vk, ns.velocity())
+        self.nav[u] = (j, ns.pose(), ns.velocity(), b0)
+
+    def refresh(self, solver):
+        """Take each unit's latest IMU state from the solver (after an update)."""
+        for u, (j, X, V, b) in self.nav.items():
+            xk, vk = self._keys(j, u)
+            try:
+                self.nav[u] = (j, solver.value(xk), np.asarray(solver.value(vk)), solver.value(self._bias_key(j, u)))
+            except (RuntimeError, IndexError, ValueError):
+                pass  # not (yet) in the current segment: keep the prediction
 
 
 class _SegmentedISAM2:
@@ -657,18 +821,35 @@ class _SegmentedISAM2:
         self._stale = True
 
     def _get(self, est, k):
-        if k >= _SPIN_KEY0:
+        kind = _kind(k)
+        if kind in ("spin", "velocity"):
             return est.atVector(k)
-        return est.atPoint3(k) if k >= _BIAS_KEY0 else est.atPose3(k)
+        if kind == "imu_bias":
+            return est.atConstantBias(k)
+        return est.atPoint3(k) if kind == "gyro_bias" else est.atPose3(k)
+
+    def value(self, k):
+        """The latest estimate of variable ``k`` of the current segment (solves for that variable only)."""
+        kind = _kind(k)
+        if kind in ("spin", "velocity"):
+            return self.isam.calculateEstimateVector(k)
+        if kind == "imu_bias":
+            return self.isam.calculateEstimateConstantBias(k)
+        return self.isam.calculateEstimatePoint3(k) if kind == "gyro_bias" else self.isam.calculateEstimatePose3(k)
 
     def _reenter(self, g, v, k, cov=None) -> None:
         """Add variable ``k`` to ``(g, v)`` at its latest value with a prior (covariance ``cov`` or a fixed one)."""
         gtsam, cfg = self.gtsam, self.cfg
         val = self._get(self.good, k) if k in self.keys else self.frozen[k]
-        if k >= _SPIN_KEY0:
+        kind = _kind(k)
+        if kind == "spin":
             factor, sig = gtsam.PriorFactorVector, np.full(1, cfg.spin_sigma)
-        elif k >= _BIAS_KEY0:
+        elif kind == "gyro_bias":
             factor, sig = gtsam.PriorFactorPoint3, np.full(3, 0.2 * DEG)
+        elif kind == "velocity":
+            factor, sig = gtsam.PriorFactorVector, np.full(3, 0.05)
+        elif kind == "imu_bias":  # accelerometer, then gyro (gtsam.imuBias.ConstantBias)
+            factor, sig = gtsam.PriorFactorConstantBias, np.r_[np.full(3, 0.01 * 9.81), np.full(3, 0.2 * DEG)]
         else:
             factor, sig = gtsam.PriorFactorPose3, np.r_[np.full(3, cfg.free_rot_sigma), np.full(3, cfg.free_sigma)]
         noise = gtsam.noiseModel.Gaussian.Covariance(cov) if cov is not None else gtsam.noiseModel.Diagonal.Sigmas(sig)

@@ -45,6 +45,8 @@ MAX_MUSCLE_FORCE = 100.0  # N; only a clamp (Eq. 10 at 0.5 MPa is < 10 N over th
 #: Period of the strut spin hold's torque update, s (a whole number of control periods).
 SPIN_PERIOD = 0.02
 IMU_STRUT = t6.IMU_STRUT  # defined with the topology
+GRAVITY = 9.81
+"""Gravitational acceleration of the simulated world (MuJoCo's default), m/s^2, along -z."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -390,7 +392,7 @@ def configure_options(spec: mujoco.MjSpec, config: RobotConfig) -> None:
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
-    spec.option.gravity = [0, 0, -9.81] if config.gravity else [0, 0, 0]
+    spec.option.gravity = [0, 0, -GRAVITY] if config.gravity else [0, 0, 0]
     spec.option.impratio = config.impratio
     spec.option.noslip_iterations = config.noslip_iterations
     # solref time constants as configured (5 ms), not clamped to 2 timesteps (docs/robot.md "Time step")
@@ -812,4 +814,4 @@ def make_robot(config: RobotConfig = RobotConfig(), world=None, origin=None, rot
 
 
 __all__ = ["RobotConfig", "Robot", "RobotIndex", "add_robot", "build_spec", "make_robot", "rest_nodes_world",
-           "index_model", "configure_options", "IMU_STRUT"]
+           "index_model", "configure_options", "IMU_STRUT", "GRAVITY"]

@@ -163,7 +163,7 @@ def test_gyro_yaw_factor_follows_a_known_rotation():
     gyro = np.einsum("tuji,j->tui", Rs, [0.0, 0.0, w])
     accel = np.einsum("tuji,j->tui", Rs, [0.0, 0.0, 9.80665])
     none = np.zeros((T, U))
-    cfg = SM.SmootherConfig(use_gyro=True, map_factors=False)
+    cfg = SM.SmootherConfig(use_gyro=True, map_factors=False, imu_chain=False)  # the chain would see it too
 
     def yaw_error(out):  # deg, of the middle unit at the end
         return np.degrees(SM._rot_log(out.R[-1, 2] @ R[-1, 2].T)[2])
@@ -174,6 +174,45 @@ def test_gyro_yaw_factor_follows_a_known_rotation():
     tilt_only = SM.smooth(shapes, none, R[0], t[0], rate, gyro=gyro, accel=accel,
                           config=dataclasses.replace(cfg, use_gyro=False))
     assert abs(yaw_error(tilt_only)) > 20.0  # without the gyro the turn is not seen
+
+
+def test_imu_chain_sees_a_slide_that_the_pads_miss():
+    """A rigid robot lets go and slides 100 mm in 0.5 s (a fall's speed, 0.4 m/s at its peak), then
+    grips again: only the constant-pose prior guesses the slide, the IMU saw it."""
+    from simdata.robot import GRAVITY
+    from simdata.t6 import IMU_STRUT, STRUT_NAMES, STRUTS
+
+    rest = frames.rest_shape()
+    U, T, rate, D, W = 5, 301, 50.0, 0.1, 0.5
+    shapes = np.broadcast_to(rest, (T, U, 12, 3)).copy()
+    R0, t0 = O.chain_poses(shapes[0], {0: (np.eye(3), np.zeros(3))})
+    lay = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # unit axis along world x
+    R0 = np.einsum("ij,ujk->uik", lay, R0)
+    t0 = t0 @ lay.T
+    time = np.arange(T) / rate
+    tau = np.clip((time - 2.0) / W, 0.0, 1.0)  # the slide from 2 s, smooth in velocity
+    x = D * (tau - np.sin(2 * np.pi * tau) / (2 * np.pi))
+    v = D / W * (1 - np.cos(2 * np.pi * tau)) * ((time > 2.0) & (time < 2.0 + W))
+    R = np.broadcast_to(R0, (T, U, 3, 3)).copy()
+    t = t0[None] + x[:, None, None] * np.array([1.0, 0.0, 0.0])
+    a, b = STRUTS[STRUT_NAMES.index(IMU_STRUT)]
+    mount = np.stack([frames.imu_axes(s[a], s[b], np.zeros(3), np.array([0.0, 0.0, 1.0])) for s in shapes[0]])
+    Rs = np.einsum("uij,ujk->uik", R0, mount)  # sensor -> world (no rotation)
+    # what the IMU outputs per frame: the mean acceleration over the interval before it, minus gravity
+    acc_w = np.zeros((T, 3))
+    acc_w[1:, 0] = np.diff(v) * rate
+    accel = np.einsum("uji,tj->tui", Rs, acc_w + np.array([0.0, 0.0, GRAVITY]))
+    gyro = np.zeros((T, U, 3))
+    held = np.ones((T, U))
+    held[(time > 1.9) & (time < 2.0 + W + 0.1)] = 0.0  # the contact detector sees the grip go
+    start = frames.to_world(shapes[0], R0, t0).mean(axis=(0, 1))
+    moved = {}
+    for chain in (True, False):
+        out = SM.smooth(shapes, held, R[0], t[0], rate, gyro=gyro, accel=accel,
+                        config=SM.SmootherConfig(map_factors=False, imu_chain=chain))
+        moved[chain] = float(out.nodes[-1].mean(axis=(0, 1))[0] - start[0])
+    assert moved[True] > 0.6 * D  # the chain follows most of the slide (77 mm of 100: its link is robust)
+    assert moved[False] < 0.1 * D  # without it the constant-pose prior holds the robot back
 
 
 @pytest.fixture(scope="module")
