@@ -601,8 +601,9 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
 
 
 HEADLINE_SMOOTHER = "smoother_map"
-"""The smoother variant of the headline (``--odometry smoother``): learned pad model, IMU tilt
-(with ``--sensors all``) and the follow-the-leader map factors.  Chosen on the four development
+"""The smoother variant of the headline (``--odometry smoother``): learned pad model, the IMU
+(with ``--sensors all``: the preintegrated chain of ``SmootherConfig.imu_chain`` since 2026-12-17,
+the tilt factor before) and the follow-the-leader map factors.  Chosen on the four development
 crawls (seed-100 cave and pipe, 150 s and 250 s; ``docs/mapping.md``), mean drift true /
 recognised shapes: tilt 13.5 / 13.7 %, + gyro 19.3 / 13.2 %, + map factors 6.0 / 11.0 %, + both
 8.4 / 10.0 % (median 8.8 / 11.6 %)."""
