@@ -14,9 +14,13 @@ of information is a factor with its own uncertainty, so slip is down-weighted, n
   pad line), scaled by 1/p with the contact probability p, behind a Huber kernel;
 * **learned motion** (optional; :mod:`mapping.motion`): each unit's predicted motion over the
   interval, with its predicted sigma, Huber;
-* **tilt** (IMU, every 0.5 s): the IMU strut's axis, rotated into the world, has the inclination
-  to up that the accelerometer measures along the strut (1-D; the strut spins about its own axis,
-  so only spin-invariant quantities are used);
+* **IMU chain** (default, ``imu_chain``; :class:`_ImuChain`): per unit, its IMU's own pose and
+  velocity every 0.5 s and a bias per ``bias_segment_s``, GTSAM's preintegrated ``ImuFactor``
+  between them, and a robust link to the unit's pose through the recognised shape's sensor frame
+  with the strut's spin about its own axis left loose; it sees falls that no pad factor sees;
+* **tilt** (IMU, every 0.5 s; instead of the chain with ``imu_chain=False``): the IMU strut's axis,
+  rotated into the world, has the inclination to up that the accelerometer measures along the
+  strut (1-D; the strut spins about its own axis, so only spin-invariant quantities are used);
 * **gyro yaw** (IMU, option ``use_gyro``): the gyro's rate about the accelerometer's up,
   integrated over 0.5 s, equals the unit's yaw change plus the change of a bounded spin state plus
   ``up . bias``, with a per-unit **bias state** (constant over ``bias_segment_s``, random walk
