@@ -1,6 +1,7 @@
 """What a preintegrated IMU chain recovers over a fall: one unit at a time, true shapes and contact.
 
-A feasibility measurement for fall handling in ``mapping.smoother`` (not used by it).  For each
+A feasibility measurement for fall handling, made before the smoother's own chain
+(``mapping.smoother._ImuChain``, which links the IMU to the unit poses instead).  For each
 unit of a recorded crawl, a factor graph over the IMU's own frame (the midpoint of strut A1) at
 10 Hz keyframes, over a window around the fall:
 
