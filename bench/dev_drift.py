@@ -12,7 +12,7 @@ val crawls are episodes 7 and 12 of D3, ``docs/mapping.md``).
 without the IMU (the touch-only headline: ``pad_touch`` models, no tilt).
 
     .venv/bin/python bench/dev_drift.py OUT/dev-*/episode D3#7 D3#12 [--pad-models DIR] [--true-shapes]
-        [--sensors all|touch] [--smoother FIELD=VALUE ...]
+        [--sensors all|touch] [--motion] [--smoother FIELD=VALUE ...]
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--pad-models", type=Path, default=None, help="folder of pad models (default: the shipped ones)")
     ap.add_argument("--true-shapes", action="store_true")
     ap.add_argument("--sensors", choices=("all", "touch"), default="all")
+    ap.add_argument("--motion", action="store_true", help="add the learned motion factors (the ablation's _motion)")
     ap.add_argument("--smoother", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a SmootherConfig field (repeatable), e.g. gravity_sigma=0.01")
     args = ap.parse_args(argv)
@@ -72,13 +73,17 @@ def main(argv=None) -> dict:
         err = 1000 * float(np.linalg.norm(shapes - rec["shapes_true"], axis=-1).mean())
         if imu and rec["imu_model"]:
             imu["imu_model"] = ImuModel(**rec["imu_model"])
-        odo = SM.smooth(shapes, contact, rec["R"][0], rec["t"][0], rate, pads=pads, node_sigma=sigma,
+        motion = None
+        if args.motion:
+            motion = MO.load_motion(sensors=args.sensors, target="motion").predict(
+                rec["readings"], rec["valves"], idx, rec["imu_gyro"] if imu else None, rec["imu_accel"] if imu else None)
+        odo = SM.smooth(shapes, contact, rec["R"][0], rec["t"][0], rate, pads=pads, node_sigma=sigma, motion=motion,
                         **imu, config=SM.SmootherConfig(pad_reach=X.EFFECTIVE_PAD_REACH, **overrides))
         score = E.M.score_trajectory(X.body_path(odo.nodes, rec["period"], rate), X.body_path(rec["nodes"], rec["period"], rate))
         rows.append({"episode": spec, "recognition_mm": round(err, 3), "drift_pct": round(float(score["drift_pct"]), 2)})
         print(f"{spec}: recognition {err:.2f} mm, drift {score['drift_pct']:.1f} %", flush=True)
     drift = [r["drift_pct"] for r in rows]
-    doc = {"shapes": shapes_kind, "sensors": args.sensors, "smoother": overrides, "pad_models": str(args.pad_models or MO.MODEL_ROOT), "crawls": rows,
+    doc = {"shapes": shapes_kind, "sensors": args.sensors, "motion": args.motion, "smoother": overrides, "pad_models": str(args.pad_models or MO.MODEL_ROOT), "crawls": rows,
            "mean_drift_pct": round(float(np.mean(drift)), 2), "median_drift_pct": round(float(np.median(drift)), 2)}
     print(f"mean drift {doc['mean_drift_pct']:.2f} %, median {doc['median_drift_pct']:.2f} % over {len(rows)} crawls")
     print(json.dumps(doc))
