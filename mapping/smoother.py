@@ -152,6 +152,11 @@ class SmootherConfig:
     imu_free_robust: bool = True
     """With the chain, the constant-pose prior behind the robust kernel too (a falling unit moves).
     Chosen with ``imu_chain`` on the development and fall crawls (``docs/mapping.md``)."""
+    imu_link_robust: bool = True
+    """The link behind the robust kernel (see ``docs/mapping.md`` for the choice)."""
+    imu_mid_frame: bool = True
+    """The IMU's specific force is in the sensor frame at mid-period (``simdata.robot.Robot.imu``):
+    rotate it to the period's start before preintegrating (:func:`_to_step_start`)."""
     imu_velocity_sigma: float = 2.0
     """A weak zero-velocity prior on every IMU velocity (regularises; falls stay below 2 m/s), m/s."""
     gyro_bias_sigma: float | None = None
@@ -195,7 +200,8 @@ class SmootherConfig:
             v = getattr(self, f.name)
             if (v is None and f.name.startswith("gyro_bias")) or f.name in ("use_gyro", "pad_slip", "kernel",
                                                                                   "map_factors", "imu_chain", "imu_free_robust",
-                                                                                  "imu_chain_tilt"):
+                                                                                  "imu_chain_tilt", "imu_mid_frame",
+                                                                                  "imu_link_robust"):
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"SmootherConfig.{f.name} must be a finite number >= 0, got {v!r}")
@@ -674,6 +680,22 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
                           held=(contact >= cfg.min_contact).any(axis=1))
 
 
+def _to_step_start(accel: np.ndarray, gyro: np.ndarray, dt: float) -> np.ndarray:
+    """Specific force in the sensor frame at the start of each output period: ``(T, U, 3)``.
+
+    The IMU (:meth:`simdata.robot.Robot.imu`) gives each period's mean specific force in the
+    sensor frame at mid-period, with the period's mean rate; GTSAM's preintegration holds each
+    sample in the frame at the start of its step.  Rotating by half the period's rotation
+    (Rodrigues) moves the force there.
+    """
+    phi = 0.5 * dt * np.asarray(gyro, dtype=float)
+    th = np.linalg.norm(phi, axis=-1, keepdims=True)
+    k = phi / np.maximum(th, 1e-12)
+    a = np.asarray(accel, dtype=float)
+    kxa = np.cross(k, a)
+    return a + np.sin(th) * kxa + (1.0 - np.cos(th)) * np.cross(k, kxa)
+
+
 class _ImuChain:
     """The preintegrated IMU chain of :func:`smooth` (``SmootherConfig.imu_chain``), per unit.
 
@@ -689,7 +711,8 @@ class _ImuChain:
     def __init__(self, cfg, gtsam, S, idx, gyro, accel, rate, m_imu, imu_model, key, graph, values, robust):
         from simdata.robot import GRAVITY
 
-        self.cfg, self.gtsam, self.S, self.idx, self.gyro, self.accel = cfg, gtsam, S, idx, gyro, accel
+        self.cfg, self.gtsam, self.S, self.idx, self.gyro = cfg, gtsam, S, idx, gyro
+        self.accel = _to_step_start(accel, gyro, 1.0 / rate) if cfg.imu_mid_frame else accel
         self.dt, self.m, self.key, self.graph, self.values = 1.0 / rate, m_imu, key, graph, values
         a, b = STRUTS[STRUT_NAMES.index(IMU_STRUT)]
         self.a, self.b = a, b
@@ -709,10 +732,9 @@ class _ImuChain:
         self.bias_prior = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, max(a_bias, 1e-6)), np.full(3, max(g_bias, 1e-7))])
         self.bias_walk = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, max(a_walk * sq, 1e-6)),
                                                                np.full(3, max(g_walk * sq, 1e-7))])
-        # robust: a Gaussian link carried the chain's errors into the unit poses on the development
-        # crawls (mean drift 19.9 against 9.2 %, docs/mapping.md)
-        self.link = robust(gtsam.noiseModel.Diagonal.Sigmas(np.r_[cfg.imu_link_spin_sigma, cfg.imu_link_rot_sigma,
-                                                                  cfg.imu_link_rot_sigma, np.full(3, cfg.imu_link_sigma)]))
+        link = gtsam.noiseModel.Diagonal.Sigmas(np.r_[cfg.imu_link_spin_sigma, cfg.imu_link_rot_sigma,
+                                                      cfg.imu_link_rot_sigma, np.full(3, cfg.imu_link_sigma)])
+        self.link = robust(link) if cfg.imu_link_robust else link
         self.v_reg = gtsam.noiseModel.Isotropic.Sigma(3, cfg.imu_velocity_sigma)
         self.seg_len = max(1, int(round(cfg.bias_segment_s * cfg.keyframe_rate)))
         self.nav: dict = {}  # unit -> (j, Pose3, velocity, ConstantBias) of its latest IMU keyframe
