@@ -215,6 +215,51 @@ def test_imu_chain_sees_a_slide_that_the_pads_miss():
     assert moved[False] < 0.1 * D  # without it the constant-pose prior holds the robot back
 
 
+def test_chain_preintegration_follows_the_simulated_imu():
+    """GTSAM's preintegration of the simulator's true IMU, as the chain feeds it, follows the sites
+    MuJoCo moved; fed the mid-period force unrotated it does not."""
+    import gtsam
+    import mujoco
+
+    from simdata import gait, worlds
+    from simdata import robot as RB
+    from simdata.sim import Simulation
+
+    sim = Simulation(worlds.make_world("pipe", seed=3), gait.TravellingWave(5, 0.6, 0.1, reverse=True),
+                     RB.RobotConfig(bumper_nodes=RB.VERTICAL_BUMPERS), settle=0.5)
+    sim.advance(1.0)
+    rb, d = sim.robot, sim.data
+    rb.imu()
+    _, q0, v0 = rb._imu_state()
+    p0 = d.qpos[rb.idx.imu_qpos[:, None] + np.arange(3)].copy()
+    dt, n = 0.02, 100
+    gyro, accel = np.zeros((n, 5, 3)), np.zeros((n, 5, 3))
+    for k in range(n):
+        sim.advance(dt)
+        gyro[k], accel[k] = rb.imu()
+    p1 = d.qpos[rb.idx.imu_qpos[:, None] + np.arange(3)]
+    params = gtsam.PreintegrationParams.MakeSharedU(RB.GRAVITY)
+    for M in ("gyroscope", "accelerometer", "integration"):
+        getattr(params, f"set{M.capitalize()}Covariance")(np.eye(3) * 1e-8)
+
+    def end_error(acc):
+        err = []
+        for u in range(5):
+            pim = gtsam.PreintegratedImuMeasurements(params, gtsam.imuBias.ConstantBias())
+            for k in range(n):
+                pim.integrateMeasurement(acc[k, u], gyro[k, u], dt)
+            Rm = np.zeros(9)
+            mujoco.mju_quat2Mat(Rm, q0[u])
+            start = gtsam.NavState(gtsam.Pose3(gtsam.Rot3(Rm.reshape(3, 3)), p0[u]), v0[u])
+            err.append(np.linalg.norm(pim.predict(start, gtsam.imuBias.ConstantBias()).position() - p1[u]))
+        return max(err)
+
+    assert np.linalg.norm(p1 - p0, axis=1).max() > 5e-3  # it crawled
+    fixed, raw = end_error(SM._to_step_start(accel, gyro, dt)), end_error(accel)
+    assert fixed < 3e-3, fixed
+    assert raw > 2 * fixed, (raw, fixed)
+
+
 @pytest.fixture(scope="module")
 def crawl():
     """A 16 s real crawl between 200 mm walls with default sensors."""
