@@ -135,12 +135,12 @@ class SmootherConfig:
     and a bias (accelerometer and gyro, constant over ``bias_segment_s``, random walk between),
     linked to the unit's pose through the recognised shape with the strut's spin about its own
     axis left free.  It sees the slides that no pad factor sees (``docs/mapping.md``)."""
-    imu_noise_scale: float = 3.0
-    """Factor on the IMU model's noise densities in the preintegration: the frame-mean IMU against
-    the preintegration's piecewise-constant samples, and conditioning (at 1, iSAM2 met
-    indeterminate systems on 12 of 30 unit runs of ``bench/fall_imu_chain.py``; at 3 on none)."""
-    imu_integration_sigma: float = 3e-4
-    """Integration sigma of the preintegration, m/s^2 (as ``imu_noise_scale``)."""
+    imu_noise_scale: float = 1.0
+    """Factor on the IMU model's noise densities in the preintegration.  1 (the datasheet figures)
+    since the mid-period force is rotated to the step start (``imu_mid_frame``); before that, 3
+    hid the mismatch (development crawls, ``docs/mapping.md``)."""
+    imu_integration_sigma: float = 1e-4
+    """Integration sigma of the preintegration, m/s^2."""
     imu_link_sigma: float = 3e-3
     """IMU pose against unit pose + recognised shape: position sigma of the IMU site, m."""
     imu_link_rot_sigma: float = 2.0 * DEG
@@ -152,8 +152,10 @@ class SmootherConfig:
     imu_free_robust: bool = True
     """With the chain, the constant-pose prior behind the robust kernel too (a falling unit moves).
     Chosen with ``imu_chain`` on the development and fall crawls (``docs/mapping.md``)."""
-    imu_link_robust: bool = True
-    """The link behind the robust kernel (see ``docs/mapping.md`` for the choice)."""
+    imu_link_robust: bool = False
+    """The link behind the robust kernel.  Gaussian by default: with the mid-period force rotated,
+    a Gaussian link drifts less on the development and fall crawls (``docs/mapping.md``); before,
+    the chain's own errors made a robust link necessary."""
     imu_mid_frame: bool = True
     """The IMU's specific force is in the sensor frame at mid-period (``simdata.robot.Robot.imu``):
     rotate it to the period's start before preintegrating (:func:`_to_step_start`)."""

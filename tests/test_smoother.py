@@ -211,7 +211,7 @@ def test_imu_chain_sees_a_slide_that_the_pads_miss():
         out = SM.smooth(shapes, held, R[0], t[0], rate, gyro=gyro, accel=accel,
                         config=SM.SmootherConfig(map_factors=False, imu_chain=chain))
         moved[chain] = float(out.nodes[-1].mean(axis=(0, 1))[0] - start[0])
-    assert moved[True] > 0.6 * D  # the chain follows most of the slide (77 mm of 100: its link is robust)
+    assert abs(moved[True] - D) < 0.1 * D  # the chain follows the slide (96 mm of 100)
     assert moved[False] < 0.1 * D  # without it the constant-pose prior holds the robot back
 
 
