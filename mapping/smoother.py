@@ -16,8 +16,8 @@ of information is a factor with its own uncertainty, so slip is down-weighted, n
   interval, with its predicted sigma, Huber;
 * **IMU chain** (default, ``imu_chain``; :class:`_ImuChain`): per unit, its IMU's own pose and
   velocity every 0.5 s and a bias per ``bias_segment_s``, GTSAM's preintegrated ``ImuFactor``
-  between them, and a robust link to the unit's pose through the recognised shape's sensor frame
-  with the strut's spin about its own axis left loose; it sees falls that no pad factor sees;
+  between them, and a link to the unit's pose through the recognised shape's sensor frame with
+  the strut's spin about its own axis left loose; it sees falls that no pad factor sees;
 * **tilt** (IMU, every 0.5 s; instead of the chain with ``imu_chain=False``): the IMU strut's axis,
   rotated into the world, has the inclination to up that the accelerometer measures along the
   strut (1-D; the strut spins about its own axis, so only spin-invariant quantities are used);
