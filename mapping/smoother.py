@@ -876,8 +876,10 @@ class _SegmentedISAM2:
             factor, sig = gtsam.PriorFactorPoint3, np.full(3, 0.2 * DEG)
         elif kind == "velocity":
             factor, sig = gtsam.PriorFactorVector, np.full(3, 0.05)
-        elif kind == "imu_bias":  # accelerometer, then gyro (gtsam.imuBias.ConstantBias)
-            factor, sig = gtsam.PriorFactorConstantBias, np.r_[np.full(3, 0.01 * 9.81), np.full(3, 0.2 * DEG)]
+        elif kind == "imu_bias":  # accelerometer (10 mg), then gyro (gtsam.imuBias.ConstantBias)
+            from simdata.robot import GRAVITY
+
+            factor, sig = gtsam.PriorFactorConstantBias, np.r_[np.full(3, 0.01 * GRAVITY), np.full(3, 0.2 * DEG)]
         else:
             factor, sig = gtsam.PriorFactorPose3, np.r_[np.full(3, cfg.free_rot_sigma), np.full(3, cfg.free_sigma)]
         noise = gtsam.noiseModel.Gaussian.Covariance(cov) if cov is not None else gtsam.noiseModel.Diagonal.Sigmas(sig)
