@@ -176,9 +176,12 @@ def test_gyro_yaw_factor_follows_a_known_rotation():
     assert abs(yaw_error(tilt_only)) > 20.0  # without the gyro the turn is not seen
 
 
-def test_imu_chain_sees_a_slide_that_the_pads_miss():
+@pytest.mark.parametrize("segment_s", [30.0, 1.0])
+def test_imu_chain_sees_a_slide_that_the_pads_miss(segment_s):
     """A rigid robot lets go and slides 100 mm in 0.5 s (a fall's speed, 0.4 m/s at its peak), then
-    grips again: only the constant-pose prior guesses the slide, the IMU saw it."""
+    grips again: only the constant-pose prior guesses the slide, the IMU saw it.  With 1 s segments
+    the chain's velocities and biases are handed on through their marginals, as the poses are (a
+    segment starts as the slide does: some of it is lost there)."""
     from simdata.robot import GRAVITY
     from simdata.t6 import IMU_STRUT, STRUT_NAMES, STRUTS
 
@@ -209,9 +212,10 @@ def test_imu_chain_sees_a_slide_that_the_pads_miss():
     moved = {}
     for chain in (True, False):
         out = SM.smooth(shapes, held, R[0], t[0], rate, gyro=gyro, accel=accel,
-                        config=SM.SmootherConfig(map_factors=False, imu_chain=chain))
+                        config=SM.SmootherConfig(map_factors=False, imu_chain=chain, segment_s=segment_s))
         moved[chain] = float(out.nodes[-1].mean(axis=(0, 1))[0] - start[0])
-    assert abs(moved[True] - D) < 0.1 * D  # the chain follows the slide (96 mm of 100)
+    # the chain follows the slide: 96 mm of 100; 78 with a segment boundary at the slide's start
+    assert abs(moved[True] - D) < (0.1 if segment_s > 10 else 0.3) * D
     assert moved[False] < 0.1 * D  # without it the constant-pose prior holds the robot back
 
 
