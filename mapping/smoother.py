@@ -135,6 +135,10 @@ class SmootherConfig:
     and a bias (accelerometer and gyro, constant over ``bias_segment_s``, random walk between),
     linked to the unit's pose through the recognised shape with the strut's spin about its own
     axis left free.  It sees the slides that no pad factor sees (``docs/mapping.md``)."""
+    imu_chain_interval_s: float = 0.1
+    """Period of the chain's IMU states, s (every keyframe).  On the development / fall crawls
+    (mean drift) 0.5 s gave 7.48 / 16.2 %, 0.2 s 5.43 / 14.3 %, 0.1 s 5.40 / 13.2 % (median 6.80,
+    5.50, 4.94 %; ``docs/mapping.md``)."""
     imu_noise_scale: float = 1.0
     """Factor on the IMU model's noise densities in the preintegration.  1 (the datasheet figures)
     since the mid-period force is rotated to the step start (``imu_mid_frame``); before that, 3
@@ -213,6 +217,7 @@ class SmootherConfig:
                      "gyro_sigma", "spin_sigma", "imu_interval_s", "relinearize_threshold", "map_every_s", "map_sigma",
                      "map_radius", "bias_segment_s", "huber_k", "update_every_s", "segment_s", "recognizer_sigma_scale",
                      "imu_noise_scale", "imu_integration_sigma", "imu_link_sigma", "imu_link_rot_sigma",
+                     "imu_chain_interval_s",
                      "imu_link_spin_sigma", "imu_velocity_sigma"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"SmootherConfig.{name} must be > 0")
@@ -568,8 +573,6 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
 
         def add_imu(j, u):
             lo, hi = idx[j - m_imu] + 1, idx[j] + 1
-            if chain is not None:
-                chain.add(j, u)
             if chain is None or cfg.imu_chain_tilt:
                 f = accel[lo:hi, u].mean(axis=0)
                 cos = float(f[0] / max(np.linalg.norm(f), 1e-9))  # strut axis . up (the sensor's x is the strut)
@@ -594,6 +597,7 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
                                                      spin_key(u, j)], _yaw_error(yaw, up_dt)))
 
     chain = None
+    m_chain = max(1, int(round(cfg.imu_chain_interval_s * cfg.keyframe_rate)))
     if use_imu and cfg.imu_chain:
         chain = _ImuChain(cfg, gtsam, S, idx, gyro, accel, rate, m_imu, imu_model, key,
                           lambda: graph, lambda: values, robust)
@@ -643,7 +647,9 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
                 graph.add(gtsam.BetweenFactorPose3(
                     key(j - 1, u), key(j, u), gtsam.Pose3.Expmap(mu[j - 1, u]),
                     robust(gtsam.noiseModel.Diagonal.Sigmas(np.maximum(msig[j - 1, u], floor)))))
-            if use_imu and j % m_imu == 0:
+            if chain is not None and j % m_chain == 0:
+                chain.add(j, u)
+            if use_imu and j % m_imu == 0 and (chain is None or cfg.imu_chain_tilt or cfg.use_gyro):
                 add_imu(j, u)
         for k in range(U - 1):
             graph.add(gtsam.BetweenFactorPose3(key(j, k), key(j, k + 1), gtsam.Pose3(Zj[j, k]),
