@@ -15,7 +15,7 @@ of information is a factor with its own uncertainty, so slip is down-weighted, n
 * **learned motion** (optional; :mod:`mapping.motion`): each unit's predicted motion over the
   interval, with its predicted sigma, Huber;
 * **IMU chain** (default, ``imu_chain``; :class:`_ImuChain`): per unit, its IMU's own pose and
-  velocity every 0.5 s and a bias per ``bias_segment_s``, GTSAM's preintegrated ``ImuFactor``
+  velocity every ``imu_chain_interval_s`` (each keyframe) and a bias per ``bias_segment_s``, GTSAM's preintegrated ``ImuFactor``
   between them, and a link to the unit's pose through the recognised shape's sensor frame with
   the strut's spin about its own axis left loose; it sees falls that no pad factor sees;
 * **tilt** (IMU, every 0.5 s; instead of the chain with ``imu_chain=False``): the IMU strut's axis,
@@ -118,7 +118,8 @@ class SmootherConfig:
     free_rot_sigma: float = 5.0 * DEG
     """Constant-pose prior between keyframes (rotation), rad."""
     imu_interval_s: float = 0.5
-    """Period of the IMU factors (accelerometer and gyro averaged / integrated over it), s."""
+    """Period of the tilt and gyro yaw factors (accelerometer and gyro averaged / integrated over it), and the
+    window of the IMU chain's first spin estimate, s."""
     gravity_sigma: float = 0.03
     """Error of the IMU strut's measured inclination (cosine to up; robot accelerations, shape), 1."""
     gyro_sigma: float = 0.5 * DEG
@@ -131,7 +132,7 @@ class SmootherConfig:
     """Prior sigma of the IMU strut's spin about its axis, as seen in yaw (held by a torsional spring), rad."""
     imu_chain: bool = True
     """Preintegrated IMU chain (GTSAM ``ImuFactor``, as visual-inertial smoothers do) instead of the
-    tilt factor: per unit and IMU keyframe (every ``imu_interval_s``) the IMU's own pose, velocity
+    tilt factor: per unit and IMU keyframe (every ``imu_chain_interval_s``) the IMU's own pose, velocity
     and a bias (accelerometer and gyro, constant over ``bias_segment_s``, random walk between),
     linked to the unit's pose through the recognised shape with the strut's spin about its own
     axis left free.  It sees the slides that no pad factor sees (``docs/mapping.md``)."""
