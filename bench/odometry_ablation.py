@@ -5,7 +5,7 @@ options) into ``OUT/runs/<name>``; ``OUT/ablation.json`` holds per world and ove
 median and worst of the headline metrics and of every attribution row (the odometry variants:
 valves / settle / settle + IMU, on true and recognised shapes, and the contact-detection scores).
 
-    .venv/bin/python bench/odometry_ablation.py BENCH OUT [--grip settle] [--sensors all]
+    .venv/bin/python bench/odometry_ablation.py BENCH OUT [--grip settle] [--sensors all] [--ablation full|light]
 """
 
 from __future__ import annotations
@@ -25,6 +25,8 @@ def main(argv=None) -> dict:
     ap.add_argument("out", type=Path)
     ap.add_argument("--grip", default="learned")
     ap.add_argument("--sensors", default="all")
+    ap.add_argument("--ablation", default="full", choices=("full", "light"),
+                    help="attribution rows: full (every odometry variant) or light (mapping explore's)")
     a = ap.parse_args(argv)
     rows = []
     for d in sorted((a.bench / "runs").iterdir()):
@@ -34,10 +36,10 @@ def main(argv=None) -> dict:
         if (target / "metrics.json").is_file():
             m = json.loads((target / "metrics.json").read_text())
         else:
-            m = run(d / "episode", target, grip=a.grip, sensors=a.sensors, ablation="full")[0]
+            m = run(d / "episode", target, grip=a.grip, sensors=a.sensors, ablation=a.ablation)[0]
         rows.append({"world": m["world"], "seed": m["seed"], "metrics": {k: v for k, v in m.items() if k != "timings_s"}})
         print(f"{d.name}: F@10 {m['fscore']['10']:.3f}  drift {m['drift_pct']:.1f} %", flush=True)
-    doc = {"bench": str(a.bench), "grip": a.grip, "sensors": a.sensors, **aggregate(rows)}
+    doc = {"bench": str(a.bench), "grip": a.grip, "sensors": a.sensors, "ablation": a.ablation, **aggregate(rows)}
     write_json_atomic(a.out / "ablation.json", doc)
     keys = [k for k in doc["overall"] if k.startswith("attribution/odometry") and k.endswith("drift_pct")]
     keys += ["fscore/10", "chamfer_l1_mm", "drift_pct"]

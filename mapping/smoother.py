@@ -157,6 +157,11 @@ class SmootherConfig:
     imu_free_robust: bool = True
     """With the chain, the constant-pose prior behind the robust kernel too (a falling unit moves).
     Chosen with ``imu_chain`` on the development and fall crawls (``docs/mapping.md``)."""
+    imu_free_sigma: float | None = 0.05
+    """With the chain, the constant-pose prior's position sigma, m (None: ``free_sigma``).  The chain
+    carries a unit that nothing holds; a tight prior holds back the falls it sees: with every input
+    true (shapes, contact, IMU, pad motion) the seed-220 fall crawl drifted 10.4 % at 10 mm and 2.0 %
+    at 50 mm.  Chosen on the development and fall crawls from 30 / 50 / 100 mm (``docs/mapping.md``)."""
     imu_link_robust: bool = False
     """The link behind the robust kernel.  Gaussian by default: with the mid-period force rotated,
     a Gaussian link drifts less on the development and fall crawls (``docs/mapping.md``); before,
@@ -183,6 +188,12 @@ class SmootherConfig:
     """A trailing pad point is linked to the nearest earlier pad point within this, m (first-pass estimate)."""
     map_min_lag_s: float = 2.0
     """Only pad points at least this much earlier count as 'the map so far', s."""
+    map_slope: bool = True
+    """Tilt each map factor's wall normal by the local slope of the passage radius (the along-track constraint)."""
+    map_self_radius: float = 0.015
+    """A pad point is linked to its own unit's earlier pad points only within this, m (0: never).  With
+    every input true, 0 drifts less (development crawls 2.9 against 4.4 % mean); with the robot's own
+    inputs much more (13.1 against 8.7 %): ``docs/mapping.md``."""
     pad_reach: float = 0.0248
     """Radial offset from a pad node to the wall, m (``mapping.explore.EFFECTIVE_PAD_REACH``)."""
     kernel: str = "huber"
@@ -205,10 +216,12 @@ class SmootherConfig:
     def __post_init__(self):
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if (v is None and f.name.startswith("gyro_bias")) or f.name in ("use_gyro", "pad_slip", "kernel",
-                                                                                  "map_factors", "imu_chain", "imu_free_robust",
-                                                                                  "imu_chain_tilt", "imu_mid_frame",
-                                                                                  "imu_link_robust"):
+            if f.type in ("bool", bool):  # switches
+                if not isinstance(v, bool):
+                    raise ValueError(f"SmootherConfig.{f.name} must be true or false, got {v!r}")
+                continue
+            if (v is None and f.name in ("gyro_bias_sigma", "gyro_bias_walk", "imu_free_sigma")) or f.name in (
+                    "pad_slip", "kernel"):
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"SmootherConfig.{f.name} must be a finite number >= 0, got {v!r}")
@@ -222,6 +235,8 @@ class SmootherConfig:
                      "imu_link_spin_sigma", "imu_velocity_sigma"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"SmootherConfig.{name} must be > 0")
+        if self.imu_free_sigma is not None and self.imu_free_sigma <= 0:
+            raise ValueError("SmootherConfig.imu_free_sigma must be > 0 or None")
 
 
 def point_fit_information(points: np.ndarray, sigma: np.ndarray) -> np.ndarray:
@@ -347,7 +362,8 @@ def associate(S: np.ndarray, contact_k: np.ndarray, Rk: np.ndarray, tk: np.ndarr
     axis).  A trailing pad point is linked to the nearest pad point of an earlier sample (at least
     ``map_min_lag_s`` before, any unit) within ``map_radius`` whose normal agrees (cos > 0.8): the
     two units pressed the same stretch of wall, so the trailing point must lie on the wall's
-    tangent plane there.  The wall normal is the leader's inward radial direction tilted by the
+    tangent plane there.  A unit's own earlier points count only within ``map_self_radius`` (by
+    default the same 15 mm: while a unit stalls, these links hold it across regrips).  The wall normal is the leader's inward radial direction tilted by the
     local slope of the passage radius along its axis, fitted to the samples of the map so far
     within 40 mm, so a passage whose radius changes constrains the along-track position too.
 
@@ -390,6 +406,8 @@ def associate(S: np.ndarray, contact_k: np.ndarray, Rk: np.ndarray, tk: np.ndarr
             if time[si] - time[sk] < cfg.map_min_lag_s or nrm[i] @ nrm[k] < 0.8:
                 continue
             d = np.sum((pts[i] - pts[k]) ** 2)
+            if uu[sk] == uu[si] and (cfg.map_self_radius <= 0 or d > cfg.map_self_radius ** 2):
+                continue
             if d < best_d:
                 best, best_d = k, d
         if best < 0:
@@ -398,7 +416,7 @@ def associate(S: np.ndarray, contact_k: np.ndarray, Rk: np.ndarray, tk: np.ndarr
         # local radius slope along the leader's axis, from the map so far around it
         near = [k for k in ctree.query_ball_point(centre[sb], 0.04) if time[si] - time[k] >= cfg.map_min_lag_s]
         g = 0.0
-        if len(near) >= 4:
+        if cfg.map_slope and len(near) >= 4:
             sd = (centre[near] - centre[sb]) @ ax[sb]
             if np.ptp(sd) > 0.02:
                 g = float(np.polyfit(sd, radius[near], 1)[0])
@@ -539,8 +557,10 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
         cov_p = np.linalg.inv(point_fit_information(S[1:][:, :, WAIST_NODES], cfg.pad_sigma))
         cov_p[..., :3, :3] += np.eye(3) * cfg.pad_rot_sigma**2
     p_int = np.stack([contact[idx[j - 1]:idx[j] + 1].min(axis=0) for j in range(1, K)]) if K > 1 else np.zeros((0, U))
-    free = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, cfg.free_rot_sigma), np.full(3, cfg.free_sigma)])
-    if gyro is not None and cfg.imu_chain and cfg.imu_free_robust:
+    chained = gyro is not None and cfg.imu_chain
+    free_sigma = cfg.imu_free_sigma if chained and cfg.imu_free_sigma is not None else cfg.free_sigma
+    free = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, cfg.free_rot_sigma), np.full(3, free_sigma)])
+    if chained and cfg.imu_free_robust:
         free = robust(free)  # the chain sees falls: let them move a unit that nothing holds
     use_imu = gyro is not None
     if use_imu:

@@ -76,6 +76,14 @@ def _exact_config(**kw):
     return SM.SmootherConfig(free_sigma=10.0, free_rot_sigma=10.0, relinearize_threshold=1e-3, **kw)
 
 
+@pytest.mark.parametrize("bad", [{"map_sigma": -1.0}, {"segment_s": float("nan")}, {"map_factors": 1},
+                                 {"imu_chain": "yes"}, {"kernel": "l2"}, {"imu_free_sigma": 0.0}])
+def test_smoother_config_refuses_a_bad_value_in_one_line(bad):
+    (name,) = bad
+    with pytest.raises(ValueError, match=f"SmootherConfig.{name} must be"):
+        SM.SmootherConfig(**bad)
+
+
 def test_smoother_is_exact_on_a_synthetic_kinematic_crawl():
     shapes, R, t, anchors, contact = synthetic_crawl()
     out = SM.smooth(shapes, contact, R[0], t[0], 50.0, config=_exact_config())
@@ -181,7 +189,8 @@ def test_imu_chain_sees_a_slide_that_the_pads_miss(segment_s):
     """A rigid robot lets go and slides 100 mm in 0.5 s (a fall's speed, 0.4 m/s at its peak), then
     grips again: only the constant-pose prior guesses the slide, the IMU saw it.  With 1 s segments
     the chain's velocities and biases are handed on through their marginals, as the poses are (a
-    segment starts as the slide does: some of it is lost there)."""
+    segment starts as the slide does: some of it is lost there).  The chain's constant-pose prior
+    (``imu_free_sigma``, 50 mm) holds the slide back less than the 10 mm one without the chain."""
     from simdata.robot import GRAVITY
     from simdata.t6 import IMU_STRUT, STRUT_NAMES, STRUTS
 
@@ -210,13 +219,16 @@ def test_imu_chain_sees_a_slide_that_the_pads_miss(segment_s):
     held[(time > 1.9) & (time < 2.0 + W + 0.1)] = 0.0  # the contact detector sees the grip go
     start = frames.to_world(shapes[0], R0, t0).mean(axis=(0, 1))
     moved = {}
-    for chain in (True, False):
+    for chain, free in ((True, 0.05), (True, None), (False, None)):
         out = SM.smooth(shapes, held, R[0], t[0], rate, gyro=gyro, accel=accel,
-                        config=SM.SmootherConfig(map_factors=False, imu_chain=chain, segment_s=segment_s))
-        moved[chain] = float(out.nodes[-1].mean(axis=(0, 1))[0] - start[0])
-    # the chain follows the slide: 96 mm of 100; 78 with a segment boundary at the slide's start
-    assert abs(moved[True] - D) < (0.1 if segment_s > 10 else 0.3) * D
-    assert moved[False] < 0.1 * D  # without it the constant-pose prior holds the robot back
+                        config=SM.SmootherConfig(map_factors=False, imu_chain=chain, segment_s=segment_s,
+                                                 imu_free_sigma=free))
+        moved[chain, free] = float(out.nodes[-1].mean(axis=(0, 1))[0] - start[0])
+    # the chain follows the slide: 99.96 mm of 100 (99.8 with a segment boundary at the slide's start);
+    # with the 10 mm prior 99.0 (95.0)
+    assert abs(moved[True, 0.05] - D) < 0.01 * D
+    assert moved[True, None] < moved[True, 0.05] - 0.0005
+    assert moved[False, None] < 0.1 * D  # without it the constant-pose prior holds the robot back
 
 
 def test_chain_preintegration_follows_the_simulated_imu():
@@ -368,7 +380,14 @@ def test_map_factors_cut_along_track_error_in_a_tube_of_varying_radius(slope):
     contact = np.ones((K, U))
     est = tk.copy()
     est[:, 0, 0] += 0.005  # the trailing unit's along-track error
-    links = [lk for lk in SM.associate(S, contact, Rk, est, idx, rate, cfg) if lk[1] == 0 and lk[3] == 1]
+    every = SM.associate(S, contact, Rk, est, idx, rate, cfg)
+    assert any(lk[1] == lk[3] for lk in every)  # a unit's own earlier pad points within 15 mm ...
+    no_self = SM.associate(S, contact, Rk, est, idx, rate, dataclasses.replace(cfg, map_self_radius=0.0))
+    assert not any(lk[1] == lk[3] for lk in no_self)  # ... are not linked with map_self_radius 0
+    if slope:  # without the slope tilt every wall normal is radial: nothing along the tube
+        flat = SM.associate(S, contact, Rk, est, idx, rate, dataclasses.replace(cfg, map_slope=False))
+        assert max(abs(lk[6][0]) for lk in flat) < 1e-9 < min(abs(lk[6][0]) for lk in every if lk[1] != lk[3])
+    links = [lk for lk in every if lk[1] == 0 and lk[3] == 1]
     assert len(links) > 50
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     tight = gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)
