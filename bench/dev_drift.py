@@ -47,6 +47,8 @@ def main(argv=None) -> dict:
         default = getattr(SM.SmootherConfig(), name)
         if isinstance(default, bool):
             overrides[name] = value.lower() in ("1", "true", "yes")
+        elif value.lower() == "none":  # an optional figure left to its fallback (e.g. imu_free_sigma)
+            overrides[name] = None
         else:  # numeric fields; a None default (the gyro bias figures) takes a float
             overrides[name] = float(value) if default is None else type(default)(value)
     shapes_kind = "true" if args.true_shapes else "recognised"
