@@ -363,9 +363,10 @@ def associate(S: np.ndarray, contact_k: np.ndarray, Rk: np.ndarray, tk: np.ndarr
     ``map_min_lag_s`` before, any unit) within ``map_radius`` whose normal agrees (cos > 0.8): the
     two units pressed the same stretch of wall, so the trailing point must lie on the wall's
     tangent plane there.  A unit's own earlier points count only within ``map_self_radius`` (by
-    default the same 15 mm: while a unit stalls, these links hold it across regrips).  The wall normal is the leader's inward radial direction tilted by the
-    local slope of the passage radius along its axis, fitted to the samples of the map so far
-    within 40 mm, so a passage whose radius changes constrains the along-track position too.
+    default the same 15 mm: while a unit stalls, these links hold it across regrips).  The wall
+    normal is the leader's inward radial direction tilted by the local slope of the passage radius
+    along its axis, fitted to the samples of the map so far within 40 mm (``map_slope``), so a
+    passage whose radius changes constrains the along-track position too.
 
     Returns
     -------
