@@ -558,12 +558,12 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
         cov_p = np.linalg.inv(point_fit_information(S[1:][:, :, WAIST_NODES], cfg.pad_sigma))
         cov_p[..., :3, :3] += np.eye(3) * cfg.pad_rot_sigma**2
     p_int = np.stack([contact[idx[j - 1]:idx[j] + 1].min(axis=0) for j in range(1, K)]) if K > 1 else np.zeros((0, U))
-    chained = gyro is not None and cfg.imu_chain
+    use_imu = gyro is not None
+    chained = use_imu and cfg.imu_chain
     free_sigma = cfg.imu_free_sigma if chained and cfg.imu_free_sigma is not None else cfg.free_sigma
     free = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, cfg.free_rot_sigma), np.full(3, free_sigma)])
     if chained and cfg.imu_free_robust:
         free = robust(free)  # the chain sees falls: let them move a unit that nothing holds
-    use_imu = gyro is not None
     if use_imu:
         gyro = np.asarray(gyro, dtype=float)
         accel = np.asarray(accel, dtype=float)
