@@ -353,79 +353,152 @@ def pad_wall_points(shapes: np.ndarray, reach: float) -> tuple[np.ndarray, np.nd
     return p + reach * radial, -radial
 
 
+class WallMap:
+    """The map so far of the follow-the-leader factors: pad wall points of anchored units' samples.
+
+    A *sample* is one unit anchored (probability >= 0.5) at one keyframe, every ``map_every_s``:
+    its six pad wall points in the world (:func:`pad_wall_points` placed by the unit's estimated
+    pose), their normals, its cross-section centre (their mean) and radius (their mean distance
+    from its axis).  :meth:`links` links each pad point of a new sample to the nearest pad point
+    of an earlier sample (at least ``map_min_lag_s`` before, any unit) within ``map_radius`` whose
+    normal agrees (cos > 0.8): the two units pressed the same stretch of wall, so the trailing
+    point must lie on the wall's tangent plane there.  A unit's own earlier points count only
+    within ``map_self_radius`` (by default the same 15 mm: while a unit stalls, these links hold it
+    across regrips).  The wall normal is the leader's inward radial direction tilted by the local
+    slope of the passage radius along its axis, fitted to the samples of the map so far within
+    40 mm (``map_slope``), so a passage whose radius changes constrains the along-track position too.
+
+    Samples are added in any order; only those ``map_min_lag_s`` older than the trailing one are
+    its map, so a streaming association and the second pass over a whole first-pass estimate
+    (:func:`associate`) can share this one definition.  (Streaming, on the filtered estimate, was
+    tried: the seed-100 development cave drifted 10.9 % against 6.6 % with the second pass, for 13 %
+    less time: ``docs/mapping.md``.)
+    """
+
+    def __init__(self, cfg: SmootherConfig):
+        self.cfg = cfg
+        self._pts, self._nrm, self._local = [], [], []  # per sample: (6, 3) world, world, unit frame
+        self._centre, self._axis, self._radius, self._time, self._key = [], [], [], [], []
+        self._tree = self._ctree = None
+        self._built = 0
+
+    def __len__(self) -> int:
+        return len(self._time)
+
+    def add(self, j: int, u: int, time: float, wall: np.ndarray, normal: np.ndarray, R: np.ndarray,
+            t: np.ndarray) -> int:
+        """Add the sample of unit ``u`` at keyframe ``j``; returns its index.
+
+        Parameters
+        ----------
+        wall, normal : (6, 3) float
+            Pad wall points and inward normals in the unit frame (:func:`pad_wall_points`).
+        R, t : (3, 3), (3,) float
+            The unit's estimated pose (unit frame -> world).
+        """
+        wp = np.einsum("ab,cb->ca", R, wall) + t
+        ax = R[:, 2]
+        centre = wp.mean(axis=0)
+        rel = wp - centre
+        rel -= np.sum(rel * ax, axis=-1, keepdims=True) * ax
+        self._pts.append(wp)
+        self._nrm.append(np.einsum("ab,cb->ca", R, normal))
+        self._local.append(np.asarray(wall, dtype=float))
+        self._centre.append(centre)
+        self._axis.append(ax)
+        self._radius.append(float(np.linalg.norm(rel, axis=-1).mean()))
+        self._time.append(float(time))
+        self._key.append((int(j), int(u)))
+        return len(self._time) - 1
+
+    def _build(self) -> None:
+        from scipy.spatial import cKDTree
+
+        if self._built != len(self._time):  # rebuilt only when samples came in since
+            self._P, self._N = np.concatenate(self._pts), np.concatenate(self._nrm)
+            self._C, self._A = np.asarray(self._centre), np.asarray(self._axis)
+            self._r, self._T = np.asarray(self._radius), np.asarray(self._time)
+            self._tree, self._ctree = cKDTree(self._P), cKDTree(self._C)
+            self._built = len(self._time)
+
+    def links(self, samples) -> list:
+        """Follow-the-leader links of the pad points of ``samples`` (indices from :meth:`add`).
+
+        Returns
+        -------
+        list of (j_trailing, unit, j_leader, unit_leader, p (3,), q (3,), n (3,))
+            Pad points in their units' frames and the wall normal in the world.
+        """
+        cfg = self.cfg
+        samples = list(samples)
+        if not samples:
+            return []
+        self._build()
+        P, N, C, A, r, T = self._P, self._N, self._C, self._A, self._r, self._T
+        rows = np.concatenate([6 * si + np.arange(6) for si in samples])
+        links = []
+        for i, neigh in zip(rows, self._tree.query_ball_point(P[rows], cfg.map_radius)):
+            si = i // 6
+            best, best_d = -1, np.inf
+            for k in neigh:
+                sk = k // 6
+                if T[si] - T[sk] < cfg.map_min_lag_s or N[i] @ N[k] < 0.8:
+                    continue
+                d = np.sum((P[i] - P[k]) ** 2)
+                if self._key[sk][1] == self._key[si][1] and (cfg.map_self_radius <= 0 or d > cfg.map_self_radius ** 2):
+                    continue
+                if d < best_d:
+                    best, best_d = k, d
+            if best < 0:
+                continue
+            sb = best // 6
+            # local radius slope along the leader's axis, from the map so far around it
+            near = [k for k in self._ctree.query_ball_point(C[sb], 0.04) if T[si] - T[k] >= cfg.map_min_lag_s]
+            g = 0.0
+            if cfg.map_slope and len(near) >= 4:
+                sd = (C[near] - C[sb]) @ A[sb]
+                if np.ptp(sd) > 0.02:
+                    g = float(np.polyfit(sd, r[near], 1)[0])
+            n = N[best] + g * A[sb]  # inward normal of a wall whose radius grows by g per metre along the axis
+            n /= np.linalg.norm(n)
+            (ja, ua), (jb, ub) = self._key[si], self._key[sb]
+            links.append((ja, ua, jb, ub, self._local[si][i % 6], self._local[sb][best % 6], n))
+        return links
+
+
+def map_samples(K: int, cfg: SmootherConfig) -> np.ndarray:
+    """Keyframes at which anchored units become map samples (every ``map_every_s``): ``(n,) int``."""
+    step = max(1, int(round(cfg.map_every_s * cfg.keyframe_rate)))
+    return np.arange(step, K, step)
+
+
 def associate(S: np.ndarray, contact_k: np.ndarray, Rk: np.ndarray, tk: np.ndarray, idx: np.ndarray, rate: float,
               cfg: SmootherConfig) -> list:
-    """Follow-the-leader links from a first-pass estimate: each trailing pad point to the map so far.
+    """Follow-the-leader links from a whole first-pass estimate (:class:`WallMap`, every sample at once).
 
-    Every ``map_every_s`` each unit anchored with probability >= 0.5 is a *sample*: its six pad
-    wall points, its cross-section centre (their mean) and radius (their mean distance from its
-    axis).  A trailing pad point is linked to the nearest pad point of an earlier sample (at least
-    ``map_min_lag_s`` before, any unit) within ``map_radius`` whose normal agrees (cos > 0.8): the
-    two units pressed the same stretch of wall, so the trailing point must lie on the wall's
-    tangent plane there.  A unit's own earlier points count only within ``map_self_radius`` (by
-    default the same 15 mm: while a unit stalls, these links hold it across regrips).  The wall
-    normal is the leader's inward radial direction tilted by the local slope of the passage radius
-    along its axis, fitted to the samples of the map so far within 40 mm (``map_slope``), so a
-    passage whose radius changes constrains the along-track position too.
+    Parameters
+    ----------
+    S : (K, U, 12, 3) float
+        Keyframe shapes in their unit frames, m.
+    contact_k : (K, U) float
+        Contact probability at each keyframe.
+    Rk, tk : (K, U, 3, 3), (K, U, 3) float
+        The first pass's keyframe poses.
+    idx : (K,) int
+        Frame index of each keyframe.
 
     Returns
     -------
     list of (j_trailing, unit, j_leader, unit_leader, p (3,), q (3,), n (3,))
-        Pad points in their units' frames and the wall normal in the world.
+        As :meth:`WallMap.links`.
     """
-    from scipy.spatial import cKDTree
-
     K, U = S.shape[:2]
-    step = max(1, int(round(cfg.map_every_s * cfg.keyframe_rate)))
-    js = np.arange(step, K, step)
+    js = map_samples(K, cfg)
     wall, normal = pad_wall_points(S[js], cfg.pad_reach)  # (n, U, 6, 3) unit frame
-    Wp = np.einsum("juab,jucb->juca", Rk[js], wall) + tk[js][:, :, None, :]
-    Wn = np.einsum("juab,jucb->juca", Rk[js], normal)
-    axis = Rk[js][..., :, 2]  # (n, U, 3) unit axes in the world
-    on = contact_k[js] >= 0.5  # (n, U)
-    jj, uu = np.nonzero(on)
-    if len(jj) == 0:
-        return []
-    centre = Wp[jj, uu].mean(axis=1)  # (m, 3) per sample
-    ax = axis[jj, uu]
-    rel = Wp[jj, uu] - centre[:, None, :]
-    rel -= np.sum(rel * ax[:, None, :], axis=-1, keepdims=True) * ax[:, None, :]
-    radius = np.linalg.norm(rel, axis=-1).mean(axis=1)
-    time = idx[js[jj]] / rate
-    pts = Wp[jj, uu].reshape(-1, 3)
-    nrm = Wn[jj, uu].reshape(-1, 3)
-    sample = np.repeat(np.arange(len(jj)), 6)
-    node = np.tile(np.arange(6), len(jj))
-    tree = cKDTree(pts)
-    ctree = cKDTree(centre)
-    links = []
-    for i, neigh in enumerate(tree.query_ball_point(pts, cfg.map_radius)):
-        si = sample[i]
-        best, best_d = -1, np.inf
-        for k in neigh:
-            sk = sample[k]
-            if time[si] - time[sk] < cfg.map_min_lag_s or nrm[i] @ nrm[k] < 0.8:
-                continue
-            d = np.sum((pts[i] - pts[k]) ** 2)
-            if uu[sk] == uu[si] and (cfg.map_self_radius <= 0 or d > cfg.map_self_radius ** 2):
-                continue
-            if d < best_d:
-                best, best_d = k, d
-        if best < 0:
-            continue
-        sb = sample[best]
-        # local radius slope along the leader's axis, from the map so far around it
-        near = [k for k in ctree.query_ball_point(centre[sb], 0.04) if time[si] - time[k] >= cfg.map_min_lag_s]
-        g = 0.0
-        if cfg.map_slope and len(near) >= 4:
-            sd = (centre[near] - centre[sb]) @ ax[sb]
-            if np.ptp(sd) > 0.02:
-                g = float(np.polyfit(sd, radius[near], 1)[0])
-        n = nrm[best] + g * ax[sb]  # inward normal of a wall whose radius grows by g per metre along the axis
-        n /= np.linalg.norm(n)
-        links.append((int(js[jj[si]]), int(uu[si]), int(js[jj[sb]]), int(uu[sb]), wall[jj[si], uu[si], node[i]],
-                      wall[jj[sb], uu[sb], node[best]], n))
-    return links
+    wmap = WallMap(cfg)
+    added = [wmap.add(js[a], u, idx[js[a]] / rate, wall[a, u], normal[a, u], Rk[js[a], u], tk[js[a], u])
+             for a, u in zip(*np.nonzero(contact_k[js] >= 0.5))]
+    return wmap.links(added)
 
 
 def _map_error(p_a: np.ndarray, q_b: np.ndarray, n: np.ndarray):
@@ -746,6 +819,9 @@ class _ImuChain:
         self.dt, self.m, self.key, self.graph, self.values = 1.0 / rate, m_imu, key, graph, values
         a, b = STRUTS[STRUT_NAMES.index(IMU_STRUT)]
         self.a, self.b = a, b
+        # every keyframe's mount at once (one numpy pass instead of one per IMU state)
+        self.mount_R = frames.imu_axes(S[:, :, a], S[:, :, b], np.zeros(3), np.array([0.0, 0.0, 1.0]))
+        self.mount_t = 0.5 * (S[:, :, a] + S[:, :, b])
         p = gtsam.PreintegrationParams.MakeSharedU(GRAVITY)
         im = imu_model
         g_nd = max(im.gyro_noise_density if im is not None else 0.007 * DEG, 1e-5)
@@ -771,9 +847,7 @@ class _ImuChain:
 
     def _mount(self, j, u):
         """The IMU frame in the unit frame at keyframe ``j`` from the shape (no spin): a Pose3."""
-        s = self.S[j, u]
-        ax = frames.imu_axes(s[self.a], s[self.b], np.zeros(3), np.array([0.0, 0.0, 1.0]))
-        return self.gtsam.Pose3(self.gtsam.Rot3(ax), 0.5 * (s[self.a] + s[self.b]))
+        return self.gtsam.Pose3(self.gtsam.Rot3(self.mount_R[j, u]), self.mount_t[j, u])
 
     def _keys(self, j, u):
         return _IMUX_KEY0 + u * _UNIT_STRIDE + j, _IMUV_KEY0 + u * _UNIT_STRIDE + j

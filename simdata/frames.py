@@ -85,18 +85,27 @@ def imu_axes(pa: np.ndarray, pb: np.ndarray, axis_point: np.ndarray, axis: np.nd
     ``axis``), y = z x x.  Used by the MuJoCo builder (at rest) and by mapping (on a recognised
     shape, in the unit frame: ``axis_point = 0``, ``axis = z``).
 
+    Parameters
+    ----------
+    pa, pb : (..., 3) float
+        Strut ends (batched alike).
+    axis_point, axis : (3,) or (..., 3) float
+        A point on the unit's axis and its unit direction.
+
     Returns
     -------
-    (3, 3) float
+    (..., 3, 3) float
         Columns x, y, z of the sensor frame in the frame of the inputs.
     """
-    x = np.asarray(pb, dtype=float) - pa
-    x = x / np.linalg.norm(x)
-    r = 0.5 * (np.asarray(pa, dtype=float) + pb) - axis_point
-    z = r - (r @ axis) * axis
-    z = z - (z @ x) * x
-    z = z / np.linalg.norm(z)
-    return np.stack([x, np.cross(z, x), z], axis=1)
+    pa, pb = np.asarray(pa, dtype=float), np.asarray(pb, dtype=float)
+    axis = np.asarray(axis, dtype=float)
+    x = pb - pa
+    x = x / np.linalg.norm(x, axis=-1, keepdims=True)
+    r = 0.5 * (pa + pb) - axis_point
+    z = r - np.sum(r * axis, axis=-1, keepdims=True) * axis
+    z = z - np.sum(z * x, axis=-1, keepdims=True) * x
+    z = z / np.linalg.norm(z, axis=-1, keepdims=True)
+    return np.stack([x, np.cross(z, x), z], axis=-1)
 
 
 def to_unit_frame(X: np.ndarray, strut_length: float = GEOMETRY.strut_length) -> np.ndarray:

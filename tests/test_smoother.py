@@ -381,6 +381,13 @@ def test_map_factors_cut_along_track_error_in_a_tube_of_varying_radius(slope):
     est = tk.copy()
     est[:, 0, 0] += 0.005  # the trailing unit's along-track error
     every = SM.associate(S, contact, Rk, est, idx, rate, cfg)
+    # the same map fed as it would stream (each sample added, then linked): the same links
+    wmap, streamed = SM.WallMap(cfg), []
+    wall, normal = SM.pad_wall_points(S, cfg.pad_reach)
+    for j in SM.map_samples(K, cfg):
+        for u in range(U):
+            streamed += wmap.links([wmap.add(j, u, idx[j] / rate, wall[j, u], normal[j, u], Rk[j, u], est[j, u])])
+    assert len(streamed) == len(every) and {lk[:4] for lk in streamed} == {lk[:4] for lk in every}
     assert any(lk[1] == lk[3] for lk in every)  # a unit's own earlier pad points within 15 mm ...
     no_self = SM.associate(S, contact, Rk, est, idx, rate, dataclasses.replace(cfg, map_self_radius=0.0))
     assert not any(lk[1] == lk[3] for lk in no_self)  # ... are not linked with map_self_radius 0
