@@ -194,6 +194,12 @@ class SmootherConfig:
     """A pad point is linked to its own unit's earlier pad points only within this, m (0: never).  With
     every input true, 0 drifts less (development crawls 2.9 against 4.4 % mean); with the robot's own
     inputs much more (13.1 against 8.7 %): ``docs/mapping.md``."""
+    map_self_regrip: bool = True
+    """Link a unit to its own earlier pad points only across a regrip (its contact probability fell below
+    0.5 at a keyframe in between).  Within one grip the pad factors already chain the unit, so a link
+    to its own point of the same grip counts that twice; across a regrip it is what holds a stalled
+    unit.  Development and fall crawls, all 11 (mean / median drift): 7.67 / 7.35 -> 7.44 / 7.03 %,
+    lower on 9; with every input true 3.43 / 2.12 -> 3.34 / 2.12 % (``docs/mapping.md``)."""
     pad_reach: float = 0.0248
     """Radial offset from a pad node to the wall, m (``mapping.explore.EFFECTIVE_PAD_REACH``)."""
     kernel: str = "huber"
@@ -363,8 +369,8 @@ class WallMap:
     of an earlier sample (at least ``map_min_lag_s`` before, any unit) within ``map_radius`` whose
     normal agrees (cos > 0.8): the two units pressed the same stretch of wall, so the trailing
     point must lie on the wall's tangent plane there.  A unit's own earlier points count only
-    within ``map_self_radius`` (by default the same 15 mm: while a unit stalls, these links hold it
-    across regrips).  The wall normal is the leader's inward radial direction tilted by the local
+    within ``map_self_radius`` (by default the same 15 mm) and, with ``map_self_regrip``, only from
+    an earlier grip: while a unit stalls, these links hold it across regrips.  The wall normal is the leader's inward radial direction tilted by the local
     slope of the passage radius along its axis, fitted to the samples of the map so far within
     40 mm (``map_slope``), so a passage whose radius changes constrains the along-track position too.
 
@@ -378,7 +384,7 @@ class WallMap:
     def __init__(self, cfg: SmootherConfig):
         self.cfg = cfg
         self._pts, self._nrm, self._local = [], [], []  # per sample: (6, 3) world, world, unit frame
-        self._centre, self._axis, self._radius, self._time, self._key = [], [], [], [], []
+        self._centre, self._axis, self._radius, self._time, self._key, self._grip = [], [], [], [], [], []
         self._tree = self._ctree = None
         self._built = 0
 
@@ -386,7 +392,7 @@ class WallMap:
         return len(self._time)
 
     def add(self, j: int, u: int, time: float, wall: np.ndarray, normal: np.ndarray, R: np.ndarray,
-            t: np.ndarray) -> int:
+            t: np.ndarray, grip: int = 0) -> int:
         """Add the sample of unit ``u`` at keyframe ``j``; returns its index.
 
         Parameters
@@ -395,6 +401,8 @@ class WallMap:
             Pad wall points and inward normals in the unit frame (:func:`pad_wall_points`).
         R, t : (3, 3), (3,) float
             The unit's estimated pose (unit frame -> world).
+        grip : int
+            Which of the unit's grips this sample belongs to (``map_self_regrip``).
         """
         wp = np.einsum("ab,cb->ca", R, wall) + t
         ax = R[:, 2]
@@ -409,6 +417,7 @@ class WallMap:
         self._radius.append(float(np.linalg.norm(rel, axis=-1).mean()))
         self._time.append(float(time))
         self._key.append((int(j), int(u)))
+        self._grip.append(int(grip))
         return len(self._time) - 1
 
     def _build(self) -> None:
@@ -445,7 +454,8 @@ class WallMap:
                 if T[si] - T[sk] < cfg.map_min_lag_s or N[i] @ N[k] < 0.8:
                     continue
                 d = np.sum((P[i] - P[k]) ** 2)
-                if self._key[sk][1] == self._key[si][1] and (cfg.map_self_radius <= 0 or d > cfg.map_self_radius ** 2):
+                if self._key[sk][1] == self._key[si][1] and (cfg.map_self_radius <= 0 or d > cfg.map_self_radius ** 2 or (
+                        cfg.map_self_regrip and self._grip[sk] == self._grip[si])):
                     continue
                 if d < best_d:
                     best, best_d = k, d
@@ -495,9 +505,11 @@ def associate(S: np.ndarray, contact_k: np.ndarray, Rk: np.ndarray, tk: np.ndarr
     K, U = S.shape[:2]
     js = map_samples(K, cfg)
     wall, normal = pad_wall_points(S[js], cfg.pad_reach)  # (n, U, 6, 3) unit frame
+    on = contact_k >= 0.5
+    grip = np.cumsum(np.vstack([on[:1], on[1:] & ~on[:-1]]), axis=0)  # (K, U) grip count of each unit
     wmap = WallMap(cfg)
-    added = [wmap.add(js[a], u, idx[js[a]] / rate, wall[a, u], normal[a, u], Rk[js[a], u], tk[js[a], u])
-             for a, u in zip(*np.nonzero(contact_k[js] >= 0.5))]
+    added = [wmap.add(js[a], u, idx[js[a]] / rate, wall[a, u], normal[a, u], Rk[js[a], u], tk[js[a], u], grip[js[a], u])
+             for a, u in zip(*np.nonzero(on[js]))]
     return wmap.links(added)
 
 

@@ -380,21 +380,29 @@ def test_map_factors_cut_along_track_error_in_a_tube_of_varying_radius(slope):
     contact = np.ones((K, U))
     est = tk.copy()
     est[:, 0, 0] += 0.005  # the trailing unit's along-track error
+    # one unbroken grip: the pad factors chain each unit, so no link to its own points ...
+    assert not any(lk[1] == lk[3] for lk in SM.associate(S, contact, Rk, est, idx, rate, cfg))
+    contact[170:173, 0] = 0.0  # ... until it lets go and grips again (it stopped at keyframe 160)
     every = SM.associate(S, contact, Rk, est, idx, rate, cfg)
+    assert all(lk[0] > 172 and lk[2] < 170 for lk in every if lk[1] == lk[3])
+    within = SM.associate(S, contact, Rk, est, idx, rate, dataclasses.replace(cfg, map_self_regrip=False))
+    assert sum(lk[1] == lk[3] for lk in within) > sum(lk[1] == lk[3] for lk in every) > 0
     # the same map fed as it would stream (each sample added, then linked): the same links
     wmap, streamed = SM.WallMap(cfg), []
     wall, normal = SM.pad_wall_points(S, cfg.pad_reach)
     for j in SM.map_samples(K, cfg):
-        for u in range(U):
-            streamed += wmap.links([wmap.add(j, u, idx[j] / rate, wall[j, u], normal[j, u], Rk[j, u], est[j, u])])
+        for u in np.nonzero(contact[j] >= 0.5)[0]:
+            grip = 1 + (j > 172 and u == 0)  # unit 0 let go at keyframes 170-172
+            streamed += wmap.links([wmap.add(j, u, idx[j] / rate, wall[j, u], normal[j, u], Rk[j, u], est[j, u], grip)])
     assert len(streamed) == len(every) and {lk[:4] for lk in streamed} == {lk[:4] for lk in every}
     assert any(lk[1] == lk[3] for lk in every)  # a unit's own earlier pad points within 15 mm ...
     no_self = SM.associate(S, contact, Rk, est, idx, rate, dataclasses.replace(cfg, map_self_radius=0.0))
     assert not any(lk[1] == lk[3] for lk in no_self)  # ... are not linked with map_self_radius 0
     if slope:  # without the slope tilt every wall normal is radial: nothing along the tube
         flat = SM.associate(S, contact, Rk, est, idx, rate, dataclasses.replace(cfg, map_slope=False))
-        assert max(abs(lk[6][0]) for lk in flat) < 1e-9 < min(abs(lk[6][0]) for lk in every if lk[1] != lk[3])
-    links = [lk for lk in every if lk[1] == 0 and lk[3] == 1]
+        moving = [lk for lk in every if lk[1] != lk[3] and 60 < lk[0] < 150]  # where both are parked, no slope is seen
+        assert max(abs(lk[6][0]) for lk in flat) < 1e-9 < min(abs(lk[6][0]) for lk in moving)
+    links = [lk for lk in every if lk[1] == 0 and lk[3] == 1 and 60 < lk[0] < 160]  # the trailing unit on the move
     assert len(links) > 50
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     tight = gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)
