@@ -204,6 +204,11 @@ class SmootherConfig:
     """Radial offset from a pad node to the wall, m (``mapping.explore.EFFECTIVE_PAD_REACH``)."""
     kernel: str = "huber"
     """Robust kernel of the pad, learned-motion and IMU factors: ``huber`` (convex) or ``cauchy``."""
+    map_kernel: str | None = None
+    """Robust kernel of the map factors (``huber`` or ``cauchy``; None: ``kernel``).  Cauchy discounts the
+    links of pads that do not touch the wall: on the development and fall crawls with every input true
+    3.34 / 2.12 -> 3.06 / 1.90 % mean / median drift (lower on 10 of 11), with the robot's own inputs a
+    wash (7.44 / 7.03 -> 7.50 / 6.80 %), so not the default (``docs/mapping.md``)."""
     huber_k: float = 1.345
     """Kernel threshold in whitened units (Huber 1.345: 95 % efficiency for Gaussian noise; Cauchy: its scale)."""
     relinearize_threshold: float = 0.1
@@ -227,12 +232,13 @@ class SmootherConfig:
                     raise ValueError(f"SmootherConfig.{f.name} must be true or false, got {v!r}")
                 continue
             if (v is None and f.name in ("gyro_bias_sigma", "gyro_bias_walk", "imu_free_sigma")) or f.name in (
-                    "pad_slip", "kernel"):
+                    "pad_slip", "kernel", "map_kernel"):
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"SmootherConfig.{f.name} must be a finite number >= 0, got {v!r}")
-        if self.kernel not in ("huber", "cauchy"):
-            raise ValueError(f"SmootherConfig.kernel must be 'huber' or 'cauchy', got {self.kernel!r}")
+        for name in ("kernel", "map_kernel"):
+            if getattr(self, name) not in ("huber", "cauchy") and not (name == "map_kernel" and self.map_kernel is None):
+                raise ValueError(f"SmootherConfig.{name} must be 'huber' or 'cauchy', got {getattr(self, name)!r}")
         for name in ("keyframe_rate", "node_sigma", "pad_sigma", "free_sigma", "free_rot_sigma", "gravity_sigma",
                      "gyro_sigma", "spin_sigma", "imu_interval_s", "relinearize_threshold", "map_every_s", "map_sigma",
                      "map_radius", "bias_segment_s", "huber_k", "update_every_s", "segment_s", "recognizer_sigma_scale",
@@ -711,7 +717,9 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
     map_links: dict = {}
     for link in _map or ():
         map_links.setdefault(link[0], []).append(link)
-    map_model = robust(gtsam.noiseModel.Isotropic.Sigma(1, cfg.map_sigma))
+    map_kernel = cfg.map_kernel or cfg.kernel
+    map_model = gtsam.noiseModel.Robust.Create((est_.Huber if map_kernel == "huber" else est_.Cauchy).Create(cfg.huber_k),
+                                               gtsam.noiseModel.Isotropic.Sigma(1, cfg.map_sigma))
     solver = _SegmentedISAM2(cfg, gtsam)
     est = {}  # key -> Pose3 of the latest estimate (initial guesses for new keyframes)
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()

@@ -77,7 +77,8 @@ def _exact_config(**kw):
 
 
 @pytest.mark.parametrize("bad", [{"map_sigma": -1.0}, {"segment_s": float("nan")}, {"map_factors": 1},
-                                 {"imu_chain": "yes"}, {"kernel": "l2"}, {"imu_free_sigma": 0.0}])
+                                 {"imu_chain": "yes"}, {"kernel": "l2"}, {"imu_free_sigma": 0.0}, {"map_kernel": "tukey"},
+                                 {"map_self_regrip": "no"}])
 def test_smoother_config_refuses_a_bad_value_in_one_line(bad):
     (name,) = bad
     with pytest.raises(ValueError, match=f"SmootherConfig.{name} must be"):
