@@ -381,9 +381,10 @@ class WallMap:
     normal agrees (cos > 0.8): the two units pressed the same stretch of wall, so the trailing
     point must lie on the wall's tangent plane there.  A unit's own earlier points count only
     within ``map_self_radius`` (by default the same 15 mm) and, with ``map_self_regrip``, only from
-    an earlier grip: while a unit stalls, these links hold it across regrips.  The wall normal is the leader's inward radial direction tilted by the local
-    slope of the passage radius along its axis, fitted to the samples of the map so far within
-    40 mm (``map_slope``), so a passage whose radius changes constrains the along-track position too.
+    an earlier grip: while a unit stalls, these links hold it across regrips.  The wall normal is
+    the leader's inward radial direction tilted by the local slope of the passage radius along its
+    axis, fitted to the samples of the map so far within 40 mm (``map_slope``), so a passage whose
+    radius changes constrains the along-track position too.
 
     Samples are added in any order; only those ``map_min_lag_s`` older than the trailing one are
     its map, so a streaming association and the second pass over a whole first-pass estimate
@@ -396,11 +397,7 @@ class WallMap:
         self.cfg = cfg
         self._pts, self._nrm, self._local = [], [], []  # per sample: (6, 3) world, world, unit frame
         self._centre, self._axis, self._radius, self._time, self._key, self._grip = [], [], [], [], [], []
-        self._tree = self._ctree = None
-        self._built = 0
-
-    def __len__(self) -> int:
-        return len(self._time)
+        self._built = 0  # samples in the trees (:meth:`_build`)
 
     def add(self, j: int, u: int, time: float, wall: np.ndarray, normal: np.ndarray, R: np.ndarray,
             t: np.ndarray, grip: int = 0) -> int:
@@ -628,7 +625,11 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
         return j * U + u
 
     est_ = gtsam.noiseModel.mEstimator
-    huber = (est_.Huber if cfg.kernel == "huber" else est_.Cauchy).Create(cfg.huber_k)
+
+    def kernel(name):
+        return (est_.Huber if name == "huber" else est_.Cauchy).Create(cfg.huber_k)
+
+    huber = kernel(cfg.kernel)
 
     def robust(model):
         return gtsam.noiseModel.Robust.Create(huber, model)
@@ -722,8 +723,7 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
     map_links: dict = {}
     for link in _map or ():
         map_links.setdefault(link[0], []).append(link)
-    map_kernel = cfg.map_kernel or cfg.kernel
-    map_model = gtsam.noiseModel.Robust.Create((est_.Huber if map_kernel == "huber" else est_.Cauchy).Create(cfg.huber_k),
+    map_model = gtsam.noiseModel.Robust.Create(kernel(cfg.map_kernel or cfg.kernel),
                                                gtsam.noiseModel.Isotropic.Sigma(1, cfg.map_sigma))
     solver = _SegmentedISAM2(cfg, gtsam)
     est = {}  # key -> Pose3 of the latest estimate (initial guesses for new keyframes)
@@ -839,7 +839,7 @@ class _ImuChain:
     def __init__(self, cfg, gtsam, S, idx, gyro, accel, rate, m_imu, imu_model, key, graph, values, robust):
         from simdata.robot import GRAVITY
 
-        self.cfg, self.gtsam, self.S, self.idx, self.gyro = cfg, gtsam, S, idx, gyro
+        self.cfg, self.gtsam, self.idx, self.gyro = cfg, gtsam, idx, gyro
         self.accel = _to_step_start(accel, gyro, 1.0 / rate) if cfg.imu_mid_frame else accel
         self.dt, self.m, self.key, self.graph, self.values = 1.0 / rate, m_imu, key, graph, values
         a, b = STRUTS[STRUT_NAMES.index(IMU_STRUT)]
