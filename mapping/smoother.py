@@ -389,7 +389,7 @@ class WallMap:
     Samples are added in any order; only those ``map_min_lag_s`` older than the trailing one are
     its map, so a streaming association and the second pass over a whole first-pass estimate
     (:func:`associate`) can share this one definition.  (Streaming, on the filtered estimate, was
-    tried: the seed-100 development cave drifted 10.9 % against 6.6 % with the second pass, for 13 %
+    tried: the seed-100 development cave drifted 10.9 % against 6.6 % with the second pass, for 12 %
     less time: ``docs/mapping.md``.)
     """
 
