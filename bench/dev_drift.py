@@ -7,12 +7,13 @@ These crawls are never scored in the benchmark: record them with ``bench/dev_cra
 val crawls are episodes 7 and 12 of D3, ``docs/mapping.md``).
 
 ``--pad-models DIR`` takes the pad models from a folder laid out like ``mapping/motion_models``
-(``pad_all``, ``pad_all_recognised``, ...), so candidates can be compared before they are shipped;
+(``pad_all``, ``pad_all_recognised``, ...) and ``--detector DIR`` a contact detector saved by
+``mapping contact-train``, so candidates can be compared before they are shipped;
 ``--true-shapes`` feeds the true shapes instead of the recognised ones; ``--sensors touch`` maps
 without the IMU (the touch-only headline: ``pad_touch`` models, no tilt).
 
     .venv/bin/python bench/dev_drift.py OUT/dev-*/episode D3#7 D3#12 [--pad-models DIR] [--true-shapes]
-        [--sensors all|touch] [--motion] [--smoother FIELD=VALUE ...]
+        [--sensors all|touch] [--motion] [--detector DIR] [--smoother FIELD=VALUE ...]
 """
 
 from __future__ import annotations
@@ -29,12 +30,13 @@ def main(argv=None) -> dict:
     from mapping import explore as X
     from mapping import motion as MO
     from mapping import smoother as SM
-    from mapping.contact_detect import load_default_detector
+    from mapping.contact_detect import LearnedDetector, load_default_detector
     from simdata.sensors import ImuModel
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("episodes", nargs="+", help="dataset folders, DIR or DIR#INDEX (default index 0)")
     ap.add_argument("--pad-models", type=Path, default=None, help="folder of pad models (default: the shipped ones)")
+    ap.add_argument("--detector", type=Path, default=None, help="contact detector folder (default: the shipped one)")
     ap.add_argument("--true-shapes", action="store_true")
     ap.add_argument("--sensors", choices=("all", "touch"), default="all")
     ap.add_argument("--motion", action="store_true", help="add the learned motion factors (the ablation's _motion)")
@@ -57,7 +59,7 @@ def main(argv=None) -> dict:
         for name in (MO.model_name("pad", args.sensors), MO.model_name("pad", args.sensors, "recognised")):
             models[name] = MO.load_motion(args.pad_models / name)
     recognizer, _ = X.load_recognizer(None)
-    detector = load_default_detector()
+    detector = load_default_detector() if args.detector is None else LearnedDetector.load(args.detector)
     rows = []
     for spec in args.episodes:
         path, _, index = spec.partition("#")
@@ -85,7 +87,8 @@ def main(argv=None) -> dict:
         rows.append({"episode": spec, "recognition_mm": round(err, 3), "drift_pct": round(float(score["drift_pct"]), 2)})
         print(f"{spec}: recognition {err:.2f} mm, drift {score['drift_pct']:.1f} %", flush=True)
     drift = [r["drift_pct"] for r in rows]
-    doc = {"shapes": shapes_kind, "sensors": args.sensors, "motion": args.motion, "smoother": overrides, "pad_models": str(args.pad_models or MO.MODEL_ROOT), "crawls": rows,
+    doc = {"shapes": shapes_kind, "sensors": args.sensors, "motion": args.motion, "smoother": overrides, "pad_models": str(args.pad_models or MO.MODEL_ROOT),
+           "detector": str(args.detector or "shipped"), "crawls": rows,
            "mean_drift_pct": round(float(np.mean(drift)), 2), "median_drift_pct": round(float(np.median(drift)), 2)}
     print(f"mean drift {doc['mean_drift_pct']:.2f} %, median {doc['median_drift_pct']:.2f} % over {len(rows)} crawls")
     print(json.dumps(doc))

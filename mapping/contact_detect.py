@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from pathlib import Path
+
 import numpy as np
 
 
@@ -176,8 +178,6 @@ class LearnedDetector:
 
     def save(self, directory, extra: dict | None = None):
         """``detector.safetensors`` + ``detector.json`` (no pickle)."""
-        from pathlib import Path
-
         from safetensors.torch import save as st_save
 
         import torch
@@ -199,8 +199,6 @@ class LearnedDetector:
     @classmethod
     def load(cls, directory) -> "LearnedDetector":
         """Load a saved detector; ``ValueError`` with one line naming the file if it is unusable."""
-        from pathlib import Path
-
         from safetensors.torch import load as st_load
 
         from simdata.io import read_json, read_verified
@@ -221,7 +219,7 @@ class LearnedDetector:
         return det
 
 
-DEFAULT_DETECTOR_DIR = __import__("pathlib").Path(__file__).resolve().parent / "contact_model"
+DEFAULT_DETECTOR_DIR = Path(__file__).resolve().parent / "contact_model"
 """The shipped learned detector (trained by :func:`train_detector`; its ``detector.json`` says on what)."""
 
 
@@ -281,7 +279,11 @@ def _finite_mean(values) -> float | None:
 
 def train_detector(data, out, epochs: int = 30, seed: int = 0, max_frames: int = 400_000,
                    still_speed: float | None = None) -> dict:
-    """Train a :class:`LearnedDetector` on a dataset's train split, select on val; save it into ``out``.
+    """Train a :class:`LearnedDetector` on datasets' train splits, select on val; save it into ``out``.
+
+    ``data`` is one dataset directory or a list of them (e.g. the two-pad and the six-pad robot's:
+    the six-pad robot presses its walls harder and reads differently while it grips), all at one
+    frame rate.
 
     The label is :func:`anchored_truth`: bilateral contact (the shipped detector's) or, with
     ``still_speed`` (m/s, e.g. :data:`STILL_SPEED`), contact with a waist slower than that.
@@ -296,13 +298,17 @@ def train_detector(data, out, epochs: int = 30, seed: int = 0, max_frames: int =
 
     from simdata import dataset
 
-    ds = dataset.Dataset(data)
-    rate = ds.rate_hz
+    paths = [data] if isinstance(data, (str, Path)) else list(data)
+    sets = [dataset.Dataset(d) for d in paths]
+    rate = sets[0].rate_hz
+    for d, ds in zip(paths, sets):
+        if ds.rate_hz != rate:
+            raise ValueError(f"{d}: frame rate {ds.rate_hz} Hz, but {paths[0]} has {rate} Hz; train on one rate")
     keys = ["thread/reading", "valves", "contact_truth/bilateral", "nodes/world"]
 
     def split(name):
         X, Y, eps = [], [], []
-        for e in ds.episodes(name):
+        for ds, e in ((ds, e) for ds in sets for e in ds.episodes(name)):
             a = ds.load(e["index"], keys)
             a["anchored"] = anchored_truth(a["contact_truth/bilateral"], a["nodes/world"], rate, still_speed)
             X.append(features(a["thread/reading"], a["valves"], rate).reshape(-1, N_FEATURES))
@@ -313,7 +319,7 @@ def train_detector(data, out, epochs: int = 30, seed: int = 0, max_frames: int =
     Xtr, Ytr, _ = split("train")
     Xva, Yva, val_eps = split("val")
     if Xtr is None or not val_eps:
-        raise ValueError(f"{data}: needs train and val episodes to train a contact detector")
+        raise ValueError(f"{', '.join(map(str, paths))}: needs train and val episodes to train a contact detector")
     rng = np.random.default_rng(seed)
     if len(Xtr) > max_frames:
         keep = rng.choice(len(Xtr), max_frames, replace=False)
@@ -345,7 +351,7 @@ def train_detector(data, out, epochs: int = 30, seed: int = 0, max_frames: int =
         per = [score(d(a["thread/reading"], a["valves"], rate), a["anchored"], rate) for a in val_eps]
         scores[name] = {k: _finite_mean([p[k] for p in per]) for k in ("precision", "recall", "f1",
                                                                          "onset_delay_s", "missed_onsets")}
-    det.save(out, extra={"data": str(data), "val_bce": best, "val_scores": scores, "epochs": epochs, "seed": seed,
+    det.save(out, extra={"data": ", ".join(map(str, paths)), "val_bce": best, "val_scores": scores, "epochs": epochs, "seed": seed,
                          "train_frames": int(len(Xtr)), "still_speed": still_speed,
                          "label": "bilateral contact" + ("" if still_speed is None else f" and waist speed < {still_speed} m/s")})
     return scores

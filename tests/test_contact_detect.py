@@ -89,9 +89,9 @@ def test_anchored_truth_is_contact_and_a_still_waist():
     np.testing.assert_array_equal(anchored_truth(bilateral, nodes, rate), bilateral)  # default: contact alone
 
 
-def test_contact_detector_trains_on_anchored_and_still_on_request(tmp_path):
+def test_contact_detector_trains_on_anchored_and_still_and_on_several_datasets(tmp_path):
     from mapping.cli import main as mapping_main
-    from mapping.contact_detect import LearnedDetector
+    from mapping.contact_detect import LearnedDetector, train_detector
     from simdata.generate import GenerateConfig, generate_dataset
 
     data = tmp_path / "ds"
@@ -107,3 +107,13 @@ def test_contact_detector_trains_on_anchored_and_still_on_request(tmp_path):
 
     extra = json.loads((out / "detector.json").read_text())["extra"]
     assert extra["still_speed"] == 0.005 and "waist speed" in extra["label"]
+    # several datasets train one detector (the two-pad and six-pad robots' data), at one frame rate only
+    other = tmp_path / "ds25"
+    generate_dataset(other, GenerateConfig(episodes=2, worlds=("walls",), seed=29, duration=2.0, eval_duration=0.0,
+                                           rate=25.0, random_start=False), workers=1)
+    assert mapping_main(["contact-train", "--data", str(data), str(data), "--out", str(tmp_path / "det2"),
+                         "--epochs", "1"]) == 0
+    assert json.loads((tmp_path / "det2" / "detector.json").read_text())["extra"]["data"] == f"{data}, {data}"
+    with pytest.raises(ValueError, match="frame rate 25.0 Hz"):
+        train_detector([data, other], tmp_path / "det3", epochs=1)
+    assert not (tmp_path / "det3").exists()  # nothing written

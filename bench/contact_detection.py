@@ -1,0 +1,67 @@
+"""Contact detectors against the simulator's contact truth, per crawl and per world type.
+
+Scores the shipped learned detector (and any saved by ``mapping contact-train``, given with
+``--detector NAME=DIR``), the settle rule and the valves against ``contact_truth/bilateral`` of
+each episode: precision, recall, F1 and onset delay (``mapping.contact_detect.score``), then the
+mean per world type and over all.  Use it on development crawls to choose a detector and on the
+held-out benchmark's episodes to report it.
+
+    .venv/bin/python bench/contact_detection.py B/runs/*/episode [--detector old=DIR ...] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+KEYS = ("precision", "recall", "f1", "onset_delay_s")
+
+
+def main(argv=None) -> dict:
+    from mapping import explore as X
+    from mapping.contact_detect import LearnedDetector, SettleDetector, load_default_detector, score, valve_detector
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("episodes", nargs="+", help="dataset folders, DIR or DIR#INDEX (default index 0)")
+    ap.add_argument("--detector", action="append", default=[], metavar="NAME=DIR", help="another saved detector")
+    ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    args = ap.parse_args(argv)
+    detectors = {"learned": load_default_detector()}
+    for item in args.detector:
+        name, _, path = item.partition("=")
+        if not path:
+            ap.error(f"--detector {item!r}: expected NAME=DIR")
+        detectors[name] = LearnedDetector.load(path)
+    detectors.update(settle=SettleDetector(), valves=valve_detector)
+    rows = []
+    for spec in args.episodes:
+        path, _, index = spec.partition("#")
+        rec = X.load_episode(path, int(index or 0))
+        truth = rec["contact_truth"]["bilateral"]
+        row = {"episode": spec, "world": rec["world"].name, "truth_share": round(float(truth.mean()), 3)}
+        for name, det in detectors.items():
+            s = score(det(rec["readings"], rec["valves"], rec["rate"]), truth, rec["rate"])
+            row[name] = {k: s[k] for k in KEYS}
+        rows.append(row)
+        print(f"{spec} ({row['world']}, in contact {row['truth_share']:.2f}): "
+              + ", ".join(f"{n} F1 {row[n]['f1']:.3f}" for n in detectors), flush=True)
+    summary = {}
+    for kind in sorted({r["world"] for r in rows}) + ["all"]:
+        sel = [r for r in rows if kind in ("all", r["world"])]
+        summary[kind] = {n: {k: float(np.nanmean([r[n][k] if r[n][k] is not None else np.nan for r in sel]))
+                             for k in KEYS} | {"f1_worst": float(min(r[n]["f1"] for r in sel)), "n": len(sel)}
+                         for n in detectors}
+        for n, m in summary[kind].items():
+            print(f"{kind:5s} {n:8s} n={m['n']:2d}  precision {m['precision']:.3f}  recall {m['recall']:.3f}  "
+                  f"F1 {m['f1']:.3f} (worst {m['f1_worst']:.3f})  onset delay {m['onset_delay_s']:.3f} s")
+    doc = {"crawls": rows, "summary": summary}
+    if args.json:
+        args.json.write_text(json.dumps(doc, indent=1))
+    return doc
+
+
+if __name__ == "__main__":
+    main()
