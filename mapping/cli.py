@@ -135,7 +135,7 @@ def _motion_train(args) -> int:
 
     try:
         r = train_motion(args.data, args.out, sensors=args.sensors, target=args.target, epochs=args.epochs,
-                         seed=args.seed, shapes=args.shapes, progress=show)
+                         seed=args.seed, shapes=args.shapes, progress=show, detector=args.detector)
     except (DatasetError, ValueError, FileNotFoundError) as exc:
         print(f"mapping motion-train: error: {exc}", file=sys.stderr)
         return 2
@@ -215,6 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="pad fit from the true shapes or the shipped recogniser's (the headline's; default true)")
     p.add_argument("--epochs", type=int, default=25)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--detector", type=Path, default=None,
+                   help="pad target: the contact detector whose anchored intervals it trains on (default the shipped one)")
     p.set_defaults(func=_motion_train)
     p = sub.add_parser("report", help="compare several explore runs in one page")
     p.add_argument("dirs", nargs="+", help="explore output folders")

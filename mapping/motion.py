@@ -317,8 +317,12 @@ def episode_samples(rec: dict, config: MotionConfig, contact: np.ndarray | None 
 
 
 def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 0, hidden: int = 128,
-                 target: str = "motion", shapes: str = "true", progress=None) -> dict:
+                 target: str = "motion", shapes: str = "true", progress=None, detector=None) -> dict:
     """Train a motion model on dataset episodes of the train split; validate on the val split.
+
+    ``target="pad"`` trains on the intervals a contact detector calls anchored: ``detector`` (a
+    folder saved by ``mapping contact-train``; default the shipped one), so the pad model matches
+    the detector it will run beside.
 
     ``shapes="recognised"`` (pad target): the pad fit of each training interval comes from the
     shipped recogniser's shapes, as it will in the headline, so the model learns the motion
@@ -343,15 +347,15 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
     from .explore import load_episode
 
     config = MotionConfig(sensors=sensors, hidden=hidden, target=target, shapes=shapes)
-    detector = recognizer = None
+    detector_dir, detector, recognizer = detector, None, None
     if shapes == "recognised":
         from .explore import load_recognizer
 
         recognizer, _ = load_recognizer(None)
     if target == "pad":
-        from .contact_detect import load_default_detector
+        from .contact_detect import LearnedDetector, load_default_detector
 
-        detector = load_default_detector()
+        detector = load_default_detector() if detector_dir is None else LearnedDetector.load(detector_dir)
     splits: dict = {"train": ([], []), "val": ([], [])}
     for d in [data] if isinstance(data, (str, Path)) else data:
         ds = dataset.Dataset(d)
@@ -373,6 +377,9 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
         raise ValueError("training needs episodes in both the train and the val split")
     xtr, ytr = (torch.from_numpy(np.concatenate(a)) for a in splits["train"])
     xva, yva = (torch.from_numpy(np.concatenate(a)) for a in splits["val"])
+    if not len(xtr) or not len(xva):
+        raise ValueError(f"no {'anchored ' if target == 'pad' else ''}intervals to train on "
+                         f"(train {len(xtr)}, val {len(xva)}){': the detector never fires' if target == 'pad' else ''}")
     mean, std = xtr.mean(0), xtr.std(0).clamp_min(1e-3)
     g = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
@@ -413,6 +420,7 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
               "within_1_sigma": float((z < 1).mean()), "within_2_sigma": float((z < 2).mean()), "history": history}
     from simdata.io import write_json_atomic
 
-    model.save(out, extra={"data": [str(Path(d).resolve()) for d in ([data] if isinstance(data, (str, Path)) else data)]})
+    model.save(out, extra={"data": [str(Path(d).resolve()) for d in ([data] if isinstance(data, (str, Path)) else data)],
+                           "detector": None if target != "pad" else str(detector_dir or "shipped")})
     write_json_atomic(Path(out) / "train.json", report)
     return report

@@ -446,3 +446,17 @@ def test_pad_model_trains_on_recognised_shapes_and_refuses_a_bad_choice(tmp_path
     assert report["shapes"] == "recognised" and report["n_train"] > 0 and np.isfinite(report["val_nll"])
     with pytest.raises(ValueError, match="shapes must be one of"):
         MO.MotionConfig(shapes="estimated")
+    # the anchored intervals come from the detector given (default the shipped one): one that never fires trains nothing
+    import torch
+    from mapping.contact_detect import LearnedDetector
+
+    never = LearnedDetector()
+    with torch.no_grad():
+        for p in never.net.parameters():
+            p.zero_()
+        never.net[-1].bias.fill_(-50.0)
+    never.save(tmp_path / "never")
+    assert mapping_main(["motion-train", "--data", str(data), "--out", str(tmp_path / "pad_never"), "--target", "pad",
+                         "--sensors", "touch", "--epochs", "1", "--detector", str(tmp_path / "never")]) == 2
+    assert not (tmp_path / "pad_never").exists()
+    assert json.loads((out / "config.json").read_text())["extra"]["detector"] == "shipped"
