@@ -13,7 +13,6 @@ Detectors map ``readings (T, U, 24)`` m and ``valves (T, U, 2)`` at ``rate`` Hz 
 from __future__ import annotations
 
 import dataclasses
-
 from pathlib import Path
 
 import numpy as np
