@@ -52,7 +52,8 @@ def main(argv=None) -> dict:
     for kind in sorted({r["world"] for r in rows}) + ["all"]:
         sel = [r for r in rows if kind in ("all", r["world"])]
         summary[kind] = {n: {k: float(np.nanmean([r[n][k] if r[n][k] is not None else np.nan for r in sel]))
-                             for k in KEYS} | {"f1_worst": float(min(r[n]["f1"] for r in sel)), "n": len(sel)}
+                             for k in KEYS} | {"f1_worst": float(np.nanmin([np.nan if r[n]["f1"] is None else r[n]["f1"] for r in sel])),
+                                "n": len(sel)}
                          for n in detectors}
         for n, m in summary[kind].items():
             print(f"{kind:5s} {n:8s} n={m['n']:2d}  precision {m['precision']:.3f}  recall {m['recall']:.3f}  "
