@@ -15,14 +15,18 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
 
 KEYS = ("precision", "recall", "f1", "onset_delay_s")
 
 
+def _fmt(v) -> str:
+    return "n/a" if v is None else f"{v:.3f}"
+
+
 def main(argv=None) -> dict:
     from mapping import explore as X
-    from mapping.contact_detect import LearnedDetector, SettleDetector, load_default_detector, score, valve_detector
+    from mapping.contact_detect import (LearnedDetector, SettleDetector, _finite_mean, load_default_detector, score,
+                                        valve_detector)
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("episodes", nargs="+", help="dataset folders, DIR or DIR#INDEX (default index 0)")
@@ -47,17 +51,17 @@ def main(argv=None) -> dict:
             row[name] = {k: s[k] for k in KEYS}
         rows.append(row)
         print(f"{spec} ({row['world']}, in contact {row['truth_share']:.2f}): "
-              + ", ".join(f"{n} F1 {row[n]['f1']:.3f}" for n in detectors), flush=True)
+              + ", ".join(f"{n} F1 {_fmt(row[n]['f1'])}" for n in detectors), flush=True)
     summary = {}
     for kind in sorted({r["world"] for r in rows}) + ["all"]:
         sel = [r for r in rows if kind in ("all", r["world"])]
-        summary[kind] = {n: {k: float(np.nanmean([r[n][k] if r[n][k] is not None else np.nan for r in sel]))
-                             for k in KEYS} | {"f1_worst": float(np.nanmin([np.nan if r[n]["f1"] is None else r[n]["f1"] for r in sel])),
-                                "n": len(sel)}
+        summary[kind] = {n: {k: _finite_mean([r[n][k] for r in sel]) for k in KEYS}
+                            | {"f1_worst": min((r[n]["f1"] for r in sel if r[n]["f1"] is not None), default=None),
+                               "n": len(sel)}
                          for n in detectors}
         for n, m in summary[kind].items():
-            print(f"{kind:5s} {n:8s} n={m['n']:2d}  precision {m['precision']:.3f}  recall {m['recall']:.3f}  "
-                  f"F1 {m['f1']:.3f} (worst {m['f1_worst']:.3f})  onset delay {m['onset_delay_s']:.3f} s")
+            print(f"{kind:5s} {n:8s} n={m['n']:2d}  precision {_fmt(m['precision'])}  recall {_fmt(m['recall'])}  "
+                  f"F1 {_fmt(m['f1'])} (worst {_fmt(m['f1_worst'])})  onset delay {_fmt(m['onset_delay_s'])} s")
     doc = {"crawls": rows, "summary": summary}
     if args.json:
         args.json.write_text(json.dumps(doc, indent=1))

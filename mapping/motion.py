@@ -347,7 +347,7 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
     from .explore import load_episode
 
     config = MotionConfig(sensors=sensors, hidden=hidden, target=target, shapes=shapes)
-    detector_dir, detector, recognizer = detector, None, None
+    contact_model = recognizer = None
     if shapes == "recognised":
         from .explore import load_recognizer
 
@@ -355,7 +355,7 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
     if target == "pad":
         from .contact_detect import LearnedDetector, load_default_detector
 
-        detector = load_default_detector() if detector_dir is None else LearnedDetector.load(detector_dir)
+        contact_model = load_default_detector() if detector is None else LearnedDetector.load(detector)
     splits: dict = {"train": ([], []), "val": ([], [])}
     for d in [data] if isinstance(data, (str, Path)) else data:
         ds = dataset.Dataset(d)
@@ -364,7 +364,7 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
             if split not in splits:
                 continue
             rec = load_episode(d, e["index"])
-            contact = None if detector is None else detector(rec["readings"], rec["valves"], rec["rate"])
+            contact = None if contact_model is None else contact_model(rec["readings"], rec["valves"], rec["rate"])
             est = None
             if recognizer is not None:
                 from .explore import recognise
@@ -421,6 +421,6 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
     from simdata.io import write_json_atomic
 
     model.save(out, extra={"data": [str(Path(d).resolve()) for d in ([data] if isinstance(data, (str, Path)) else data)],
-                           "detector": None if target != "pad" else str(detector_dir or "shipped")})
+                           "detector": None if target != "pad" else str(detector or "shipped")})
     write_json_atomic(Path(out) / "train.json", report)
     return report
