@@ -1,6 +1,7 @@
 """Contact detectors against the simulator's contact truth, per crawl and per world type.
 
-Scores the shipped learned detector (and any saved by ``mapping contact-train``, given with
+Scores the two shipped learned detectors (``learned``: with the IMU; ``learned_touch``: touch only;
+``mapping.contact_detect.DEFAULT_DETECTOR_DIRS``; and any saved by ``mapping contact-train``, given with
 ``--detector NAME=DIR``), the settle rule and the valves against ``contact_truth/bilateral`` of
 each episode: precision, recall, F1 and onset delay (``mapping.contact_detect.score``), then the
 mean per world type and over all.  Use it on development crawls to choose a detector and on the
@@ -33,7 +34,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--detector", action="append", default=[], metavar="NAME=DIR", help="another saved detector")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = ap.parse_args(argv)
-    detectors = {"learned": load_default_detector()}
+    detectors = {"learned": load_default_detector("all"), "learned_touch": load_default_detector("touch")}
     for item in args.detector:
         name, _, path = item.partition("=")
         if not path:

@@ -36,7 +36,7 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("episodes", nargs="+", help="dataset folders, DIR or DIR#INDEX (default index 0)")
     ap.add_argument("--pad-models", type=Path, default=None, help="folder of pad models (default: the shipped ones)")
-    ap.add_argument("--detector", type=Path, default=None, help="contact detector folder (default: the shipped one)")
+    ap.add_argument("--detector", type=Path, default=None, help="contact detector folder (default: the shipped one of --sensors)")
     ap.add_argument("--true-shapes", action="store_true")
     ap.add_argument("--sensors", choices=("all", "touch"), default="all")
     ap.add_argument("--motion", action="store_true", help="add the learned motion factors (the ablation's _motion)")
@@ -59,7 +59,7 @@ def main(argv=None) -> dict:
         for name in (MO.model_name("pad", args.sensors), MO.model_name("pad", args.sensors, "recognised")):
             models[name] = MO.load_motion(args.pad_models / name)
     recognizer, _ = X.load_recognizer(None)
-    detector = load_default_detector() if args.detector is None else LearnedDetector.load(args.detector)
+    detector = load_default_detector(args.sensors) if args.detector is None else LearnedDetector.load(args.detector)
     rows = []
     for spec in args.episodes:
         path, _, index = spec.partition("#")

@@ -216,7 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=25)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--detector", type=Path, default=None,
-                   help="pad target: the contact detector whose anchored intervals it trains on (default the shipped one)")
+                   help="pad target: the contact detector whose anchored intervals it trains on (default the shipped one of --sensors)")
     p.set_defaults(func=_motion_train)
     p = sub.add_parser("report", help="compare several explore runs in one page")
     p.add_argument("dirs", nargs="+", help="explore output folders")

@@ -218,13 +218,25 @@ class LearnedDetector:
         return det
 
 
-DEFAULT_DETECTOR_DIR = Path(__file__).resolve().parent / "contact_model"
-"""The shipped learned detector (trained by :func:`train_detector`; its ``detector.json`` says on what)."""
+DEFAULT_DETECTOR_DIRS = {"all": Path(__file__).resolve().parent / "contact_model",
+                         "touch": Path(__file__).resolve().parent / "contact_model_touch"}
+"""The shipped learned detectors per sensor set (``mapping explore --sensors``), each trained by
+:func:`train_detector` (its ``detector.json`` says on what and why it was chosen).
+
+Neither reads the IMU; each is the one the sensor set's pad models were trained on and chosen
+with.  ``touch``: trained on the two-pad set plus 48 six-pad 120 s caves and pipes (the robot
+``mapping explore`` drives), which detects better (development crawls F1 0.82 -> 0.89) and
+drifts less touch only; with the IMU it tied the two-pad detector, which stays there
+(``docs/mapping.md``, ninth session)."""
+
+DEFAULT_DETECTOR_DIR = DEFAULT_DETECTOR_DIRS["all"]
 
 
-def load_default_detector() -> LearnedDetector:
-    """The shipped :class:`LearnedDetector`."""
-    return LearnedDetector.load(DEFAULT_DETECTOR_DIR)
+def load_default_detector(sensors: str = "all") -> LearnedDetector:
+    """The shipped :class:`LearnedDetector` of a sensor set, ``all`` or ``touch``."""
+    if sensors not in DEFAULT_DETECTOR_DIRS:
+        raise ValueError(f"sensors {sensors!r}: expected one of {sorted(DEFAULT_DETECTOR_DIRS)}")
+    return LearnedDetector.load(DEFAULT_DETECTOR_DIRS[sensors])
 
 
 STILL_SPEED = 5e-3
@@ -357,4 +369,4 @@ def train_detector(data, out, epochs: int = 30, seed: int = 0, max_frames: int =
 
 
 __all__ = ["SettleDetector", "valve_detector", "score", "features", "LearnedDetector", "train_detector", "N_FEATURES",
-           "load_default_detector", "DEFAULT_DETECTOR_DIR", "anchored_truth", "STILL_SPEED"]
+           "load_default_detector", "DEFAULT_DETECTOR_DIR", "DEFAULT_DETECTOR_DIRS", "anchored_truth", "STILL_SPEED"]

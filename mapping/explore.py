@@ -139,7 +139,7 @@ EXPLORE_HELP = {
     "period": "gait ΔT, s", "delay": "gait Δt, s", "rate": "sensor rate, Hz", "sensor": "clean, default or harsh",
     "video": "write explore.mp4",
     "ablation": "attribution rows: light (oracle, true nodes, old chaining, smoother + IMU, + map factors) or full (every odometry variant)", "odometry": "odometry: smoother (factor graph), or chaining: lsq, longest or nearest (mapping.odometry.ANCHORS)",
-    "grip": "grip source: valves, settle (detector) or learned (the shipped learned detector)",
+    "grip": "grip source: valves, settle (detector) or learned (the shipped learned detector of the sensor set)",
     "sensors": "all (threads, valves, IMU) or touch (threads and valves)",
 }
 """Help text of the ``mapping explore`` flags (the flags themselves come from :class:`ExploreConfig`)."""
@@ -403,10 +403,17 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
 
     contact = {"valves": O.grip_from_valves(rec["valves"]).astype(float),
                "settle": SettleDetector()(rec["readings"], rec["valves"], rate),
-               "learned": load_default_detector()(rec["readings"], rec["valves"], rate),
+               "learned": load_default_detector("all")(rec["readings"], rec["valves"], rate),
+               "learned_touch": load_default_detector("touch")(rec["readings"], rec["valves"], rate),
                "truth": rec["contact_truth"]["bilateral"]}  # (T, U) probability that a unit is anchored
     grips = {k: v > 0.5 for k, v in contact.items()}
-    grip, valve_grip, truth_grip = grips[grip_source], grips["valves"], grips["truth"]
+
+    def grip_of(name, imu):
+        # each sensor set runs the learned detector its pad models were trained and chosen with
+        return "learned_touch" if name == "learned" and not imu else name
+
+    grip = grips[grip_of(grip_source, sensors == "all")]
+    valve_grip, truth_grip = grips["valves"], grips["truth"]
     ups: dict = {}  # the accelerometer's up per set of shapes, computed once
     learned: dict = {}  # the learned pad and motion models' predictions, per (target, sensors)
 
@@ -417,7 +424,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
             if which not in ups:
                 ups[which] = O.imu_up(shapes, rec["imu_accel"])
             up = ups[which]
-        return O.run_odometry(shapes, grips[grip_name], rec["R"][0], rec["t"][0], anchor=anchor, up=up)
+        return O.run_odometry(shapes, grips[grip_of(grip_name, imu)], rec["R"][0], rec["t"][0], anchor=anchor, up=up)
 
     models: dict = {}
 
@@ -441,7 +448,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
                     which="true", chain=True):
         cfg = SM.SmootherConfig(use_gyro=gyro, map_factors=map_factors, pad_reach=EFFECTIVE_PAD_REACH,
                                 imu_chain=chain)
-        return SM.smooth(shapes, contact[grip_name], rec["R"][0], rec["t"][0], rate, node_sigma=node_sigma,
+        return SM.smooth(shapes, contact[grip_of(grip_name, imu)], rec["R"][0], rec["t"][0], rate, node_sigma=node_sigma,
                          gyro=rec["imu_gyro"] if imu else None, accel=rec["imu_accel"] if imu else None,
                          imu_model=imu_model, pads=predicted("pad", imu, "recognised" if which == "estimated" else "true"),
                          motion=predicted("motion", imu) if motion else None, config=cfg)
@@ -533,7 +540,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
         if progress:
             progress("odometry variants", (n + 1) / (len(true_variants) + len(variants)))
     results["contact_detection"] = {name: score_detection(grips[name].astype(float), truth_grip, rate)
-                                    for name in ("valves", "settle", "learned")}
+                                    for name in ("valves", "settle", "learned", "learned_touch")}
     if shapes_est is not None:
         err = np.linalg.norm(shapes_est - rec["shapes_true"], axis=-1)
         results["recognition"] = {"mean_mm": 1000 * float(err.mean()), "median_mm": 1000 * float(np.median(err)),

@@ -321,8 +321,9 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
     """Train a motion model on dataset episodes of the train split; validate on the val split.
 
     ``target="pad"`` trains on the intervals a contact detector calls anchored: ``detector`` (a
-    folder saved by ``mapping contact-train``; default the shipped one), so the pad model matches
-    the detector it will run beside.
+    folder saved by ``mapping contact-train``; default the shipped one of ``sensors``,
+    :func:`mapping.contact_detect.load_default_detector`), so the pad model matches the detector
+    it will run beside.
 
     ``shapes="recognised"`` (pad target): the pad fit of each training interval comes from the
     shipped recogniser's shapes, as it will in the headline, so the model learns the motion
@@ -355,7 +356,7 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
     if target == "pad":
         from .contact_detect import LearnedDetector, load_default_detector
 
-        contact_model = load_default_detector() if detector is None else LearnedDetector.load(detector)
+        contact_model = load_default_detector(sensors) if detector is None else LearnedDetector.load(detector)
     splits: dict = {"train": ([], []), "val": ([], [])}
     for d in [data] if isinstance(data, (str, Path)) else data:
         ds = dataset.Dataset(d)
@@ -421,6 +422,6 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
     from simdata.io import write_json_atomic
 
     model.save(out, extra={"data": [str(Path(d).resolve()) for d in ([data] if isinstance(data, (str, Path)) else data)],
-                           "detector": None if target != "pad" else str(detector or "shipped")})
+                           "detector": None if target != "pad" else str(detector or f"shipped ({sensors})")})
     write_json_atomic(Path(out) / "train.json", report)
     return report

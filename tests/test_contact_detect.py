@@ -33,10 +33,11 @@ def test_settle_detector_beats_the_valves_against_the_truth(crawl):
     np.testing.assert_array_equal(p[:300], q)
 
 
-def test_shipped_learned_detector_loads_safely_and_beats_the_valves(crawl, tmp_path):
+@pytest.mark.parametrize("sensors", ["all", "touch"])
+def test_shipped_learned_detector_loads_safely_and_beats_the_valves(crawl, tmp_path, sensors):
     from mapping.contact_detect import DEFAULT_DETECTOR_DIR, LearnedDetector, load_default_detector
 
-    det = load_default_detector()
+    det = load_default_detector(sensors)
     truth = crawl["contact_truth/bilateral"].astype(bool)
     p = det(crawl["thread/reading"], crawl["valves"], 50.0)
     assert p.shape == truth.shape and np.all((p >= 0) & (p <= 1))
@@ -52,6 +53,22 @@ def test_shipped_learned_detector_loads_safely_and_beats_the_valves(crawl, tmp_p
     (bad / "detector.safetensors").write_bytes(bytes(blob))
     with pytest.raises(ValueError, match=r"detector\.safetensors: checksum mismatch"):
         LearnedDetector.load(bad)
+    with pytest.raises(ValueError, match="sensors 'imu'"):
+        load_default_detector("imu")
+
+
+def test_each_sensor_sets_pad_models_were_trained_on_its_detector():
+    """The pad models learn the motion of the intervals one detector calls anchored: the pair ships together."""
+    import json
+
+    from mapping.contact_detect import DEFAULT_DETECTOR_DIRS
+    from mapping.motion import MODEL_ROOT
+
+    root = DEFAULT_DETECTOR_DIRS["all"].parent.parent
+    for name in ("pad_touch", "pad_touch_recognised"):
+        extra = json.loads((MODEL_ROOT / name / "config.json").read_text())["extra"]
+        assert (root / extra["detector"]).resolve() == DEFAULT_DETECTOR_DIRS["touch"]
+    assert DEFAULT_DETECTOR_DIRS["touch"] != DEFAULT_DETECTOR_DIRS["all"]
 
 
 def test_accelerometer_tilt_reduces_odometry_drift(crawl):

@@ -75,6 +75,13 @@ def test_explore_equals_run_on_its_saved_episode(tmp_path, tiny_model):
     assert "mapping_s_per_m" in a["timings_s"] and "mapping_s_per_m" not in a  # wall clock kept apart
     for name in ("trajectory.npz", "contacts.ply", "reconstruction_poisson.ply"):
         assert (out / name).read_bytes() == (again / name).read_bytes(), name
+    # each sensor set runs its own shipped detector: both are scored, and rows with the IMU do not depend on --sensors
+    touch = tmp_path / "touch"
+    assert mapping_main(["run", "--data", str(out / "episode"), "--out", str(touch), "--sensors", "touch", *args]) == 0
+    c = json.loads((touch / "metrics.json").read_text())
+    assert {"learned", "learned_touch"} <= set(c["attribution"]["contact_detection"]) and c["sensors"] == "touch"
+    for k in ("odometry_estimated_shapes_smoother_imu", "odometry_true_shapes_smoother_imu_map"):
+        assert c["attribution"][k] == a["attribution"][k], k
 
 
 def test_run_and_report_fail_in_one_line_on_corrupt_files(tmp_path, tiny_model, capsys):

@@ -459,4 +459,4 @@ def test_pad_model_trains_on_recognised_shapes_and_refuses_a_bad_choice(tmp_path
     assert mapping_main(["motion-train", "--data", str(data), "--out", str(tmp_path / "pad_never"), "--target", "pad",
                          "--sensors", "touch", "--epochs", "1", "--detector", str(tmp_path / "never")]) == 2
     assert not (tmp_path / "pad_never").exists()
-    assert json.loads((out / "config.json").read_text())["extra"]["detector"] == "shipped"
+    assert json.loads((out / "config.json").read_text())["extra"]["detector"] == "shipped (touch)"  # the touch set's detector
