@@ -135,7 +135,8 @@ def _motion_train(args) -> int:
 
     try:
         r = train_motion(args.data, args.out, sensors=args.sensors, target=args.target, epochs=args.epochs,
-                         seed=args.seed, shapes=args.shapes, progress=show, detector=args.detector)
+                         seed=args.seed, shapes=args.shapes, progress=show, detector=args.detector,
+                         neighbours=args.neighbours)
     except (DatasetError, ValueError, FileNotFoundError) as exc:
         print(f"mapping motion-train: error: {exc}", file=sys.stderr)
         return 2
@@ -217,6 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--detector", type=Path, default=None,
                    help="pad target: the contact detector whose anchored intervals it trains on (default the shipped one of --sensors)")
+    p.add_argument("--neighbours", action="store_true", help="also read the two neighbouring units' threads")
     p.set_defaults(func=_motion_train)
     p = sub.add_parser("report", help="compare several explore runs in one page")
     p.add_argument("dirs", nargs="+", help="explore output folders")

@@ -8,8 +8,10 @@ of its thread readings, its valves and its neighbours', and optionally its IMU. 
 smoother (:mod:`mapping.smoother`) takes the prediction as a between-factor with that sigma.
 
 Inputs per unit and window step (10 steps of 0.1 s, each the mean of its frames): 24 readings
-``(r - l0) / 20 mm``; own and neighbour valves (6); with ``sensors="all"`` gyro / 0.5 rad/s and
-accelerometer / g (6); plus the unit's position in the chain (one-hot, 5).
+``(r - l0) / 20 mm``; own and neighbour valves (6); with ``neighbours`` the two neighbours'
+readings too (48, zero beyond the ends: they push and pull a gripping unit); with
+``sensors="all"`` gyro / 0.5 rad/s and accelerometer / g (6); plus the unit's position in the
+chain (one-hot, 5).
 
 Trained on the simulator's true unit poses (``pose/rotation``, ``pose/translation``) of dataset
 episodes; the weights ship as safetensors with a JSON config (no pickle).
@@ -56,6 +58,8 @@ class MotionConfig:
     n_units: int = 5
     every: int = 5
     """Frames per keyframe interval (50 Hz data: 10 Hz keyframes)."""
+    neighbours: bool = False
+    """Also read the two neighbouring units' threads (a config without the key: ``False``)."""
 
     def __post_init__(self):
         if self.sensors not in ("all", "touch"):
@@ -69,14 +73,15 @@ class MotionConfig:
 
     @property
     def n_features(self) -> int:
-        return 24 + 6 + (6 if self.sensors == "all" else 0) + self.n_units
+        return 24 + 6 + (48 if self.neighbours else 0) + (6 if self.sensors == "all" else 0) + self.n_units
 
     @property
     def n_inputs(self) -> int:
         return WINDOW * self.n_features
 
 
-def frame_features(readings: np.ndarray, valves: np.ndarray, gyro=None, accel=None) -> np.ndarray:
+def frame_features(readings: np.ndarray, valves: np.ndarray, gyro=None, accel=None,
+                   neighbours: bool = False) -> np.ndarray:
     """Per-frame features of every unit, ``(T, U, F) float32`` (see the module docstring)."""
     r = (np.asarray(readings, dtype=float) - 0.05) / 0.02
     v = np.asarray(valves, dtype=float)
@@ -85,6 +90,11 @@ def frame_features(readings: np.ndarray, valves: np.ndarray, gyro=None, accel=No
     nb[:, 1:, :2] = v[:, :-1]
     nb[:, :-1, 2:] = v[:, 1:]
     parts = [r, v, nb]
+    if neighbours:
+        nr = np.zeros((T, U, 48))
+        nr[:, 1:, :24] = r[:, :-1]
+        nr[:, :-1, 24:] = r[:, 1:]
+        parts.append(nr)
     if gyro is not None:
         parts += [np.asarray(gyro, dtype=float) / 0.5, np.asarray(accel, dtype=float) / 9.80665]
     parts.append(np.broadcast_to(np.eye(U), (T, U, U)))
@@ -166,7 +176,8 @@ class MotionModel:
 
         if self.config.sensors == "all" and (gyro is None or accel is None):
             raise ValueError("this motion model uses the IMU: pass gyro and accel")
-        feat = frame_features(readings, valves, *((gyro, accel) if self.config.sensors == "all" else (None, None)))
+        feat = frame_features(readings, valves, *((gyro, accel) if self.config.sensors == "all" else (None, None)),
+                              neighbours=self.config.neighbours)
         x = torch.from_numpy(windows(feat, idx, self.config.every))
         with torch.no_grad():
             mu, logs = self._forward(x)
@@ -302,7 +313,7 @@ def episode_samples(rec: dict, config: MotionConfig, contact: np.ndarray | None 
     T = len(rec["time"])
     idx = keyframes(T, rec["rate"], rec["rate"] / config.every)
     imu = (rec["imu_gyro"], rec["imu_accel"]) if config.sensors == "all" else (None, None)
-    x = windows(frame_features(rec["readings"], rec["valves"], *imu), idx, config.every)
+    x = windows(frame_features(rec["readings"], rec["valves"], *imu, neighbours=config.neighbours), idx, config.every)
     scale = np.r_[np.full(3, ROT_SCALE), np.full(3, TRANS_SCALE)]
     if config.target == "motion":
         y = targets(rec["R"], rec["t"], idx)
@@ -317,7 +328,8 @@ def episode_samples(rec: dict, config: MotionConfig, contact: np.ndarray | None 
 
 
 def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 0, hidden: int = 128,
-                 target: str = "motion", shapes: str = "true", progress=None, detector=None) -> dict:
+                 target: str = "motion", shapes: str = "true", progress=None, detector=None,
+                 neighbours: bool = False) -> dict:
     """Train a motion model on dataset episodes of the train split; validate on the val split.
 
     ``target="pad"`` trains on the intervals a contact detector calls anchored: ``detector`` (a
@@ -347,7 +359,7 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
 
     from .explore import load_episode
 
-    config = MotionConfig(sensors=sensors, hidden=hidden, target=target, shapes=shapes)
+    config = MotionConfig(sensors=sensors, hidden=hidden, target=target, shapes=shapes, neighbours=neighbours)
     contact_model = recognizer = None
     if shapes == "recognised":
         from .explore import load_recognizer

@@ -354,6 +354,36 @@ def test_learned_models_load_safely(tmp_path):
         MO.predict_pads(readings, valves, idx, shapes="estimated")
 
 
+def test_neighbour_readings_feed_the_motion_model(tmp_path):
+    """``neighbours``: each unit also reads the threads of the units before and after it (zero beyond the ends)."""
+    rng = np.random.default_rng(1)
+    T, U = 60, 5
+    readings = 0.05 + 0.01 * rng.random((T, U, 24))
+    valves = (rng.random((T, U, 2)) > 0.5).astype(float)
+    idx = SM.keyframes(T, 50.0)
+    a = MO.frame_features(readings, valves)
+    b = MO.frame_features(readings, valves, neighbours=True)
+    cfg = MO.MotionConfig(sensors="touch", target="pad", neighbours=True)
+    assert b.shape == (T, U, cfg.n_features) and cfg.n_features == a.shape[-1] + 48
+    r = (readings - 0.05) / 0.02
+    np.testing.assert_allclose(b[:, 2, 30:54], r[:, 1], rtol=1e-6)
+    np.testing.assert_allclose(b[:, 2, 54:78], r[:, 3], rtol=1e-6)
+    assert not b[:, 0, 30:54].any() and not b[:, -1, 54:78].any()
+    np.testing.assert_array_equal(np.delete(b, np.s_[30:78], axis=-1), a)
+    # the flag travels with the saved model; a config without it (the older shipped models) reads False
+    m = MO.MotionModel(cfg)
+    m.save(tmp_path / "n")
+    again = MO.load_motion(tmp_path / "n")
+    assert again.config.neighbours
+    np.testing.assert_array_equal(again.predict(readings, valves, idx)[0], m.predict(readings, valves, idx)[0])
+    doc = json.loads((tmp_path / "n" / "config.json").read_text())
+    del doc["neighbours"]
+    (tmp_path / "n" / "config.json").write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="weights do not match"):  # 78 inputs per step saved, 30 expected
+        MO.load_motion(tmp_path / "n")
+
+
+
 @pytest.mark.parametrize("slope", [0.0, 0.15])
 def test_map_factors_cut_along_track_error_in_a_tube_of_varying_radius(slope):
     """A leader unit crawls through a cone-shaped tube; a trailing unit passes the same wall later,
