@@ -383,7 +383,6 @@ def test_neighbour_readings_feed_the_motion_model(tmp_path):
         MO.load_motion(tmp_path / "n")
 
 
-
 @pytest.mark.parametrize("slope", [0.0, 0.15])
 def test_map_factors_cut_along_track_error_in_a_tube_of_varying_radius(slope):
     """A leader unit crawls through a cone-shaped tube; a trailing unit passes the same wall later,
