@@ -23,7 +23,7 @@ import numpy as np
 def main(argv=None) -> dict:
     from mapping import motion as MO
     from mapping import smoother as SM
-    from mapping.contact_detect import load_default_detector
+    from mapping.contact_detect import detect_episode, load_default_detector
     from mapping.explore import load_episode
     from simdata import dataset
 
@@ -41,7 +41,7 @@ def main(argv=None) -> dict:
             rec = load_episode(d, e["index"])
             T, rate = len(rec["time"]), rec["rate"]
             idx = SM.keyframes(T, rate, cfg.keyframe_rate)
-            p = det(rec["readings"], rec["valves"], rate)
+            p = detect_episode(det, rec)
             err = MO.pad_residuals(rec["shapes_true"], rec["R"], rec["t"], idx)  # (K-1, U, 6)
             pads = len(rec["bumper_config"].bumper_nodes)
             for j in range(len(idx) - 1):

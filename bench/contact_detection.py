@@ -26,8 +26,8 @@ def _fmt(v) -> str:
 
 def main(argv=None) -> dict:
     from mapping import explore as X
-    from mapping.contact_detect import (LearnedDetector, SettleDetector, _finite_mean, load_default_detector, score,
-                                        valve_detector)
+    from mapping.contact_detect import (LearnedDetector, SettleDetector, _finite_mean, detect_episode,
+                                        load_default_detector, score, valve_detector)
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("episodes", nargs="+", help="dataset folders, DIR or DIR#INDEX (default index 0)")
@@ -48,7 +48,7 @@ def main(argv=None) -> dict:
         truth = rec["contact_truth"]["bilateral"]
         row = {"episode": spec, "world": rec["world"].name, "truth_share": round(float(truth.mean()), 3)}
         for name, det in detectors.items():
-            s = score(det(rec["readings"], rec["valves"], rec["rate"]), truth, rec["rate"])
+            s = score(detect_episode(det, rec, imu=name != "learned_touch"), truth, rec["rate"])
             row[name] = {k: s[k] for k in KEYS}
         rows.append(row)
         print(f"{spec} ({row['world']}, in contact {row['truth_share']:.2f}): "

@@ -30,7 +30,7 @@ def main(argv=None) -> dict:
     from mapping import explore as X
     from mapping import motion as MO
     from mapping import smoother as SM
-    from mapping.contact_detect import LearnedDetector, load_default_detector
+    from mapping.contact_detect import LearnedDetector, detect_episode, load_default_detector
     from simdata.sensors import ImuModel
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -65,7 +65,7 @@ def main(argv=None) -> dict:
         path, _, index = spec.partition("#")
         rec = X.load_episode(path, int(index or 0))
         T, rate = len(rec["time"]), rec["rate"]
-        contact = detector(rec["readings"], rec["valves"], rate)
+        contact = detect_episode(detector, rec, imu=args.sensors == "all")
         idx = SM.keyframes(T, rate)
         imu = {"gyro": rec["imu_gyro"], "accel": rec["imu_accel"]} if args.sensors == "all" else {}
         pads = MO.predict_pads(rec["readings"], rec["valves"], idx, **imu, sensors=args.sensors, shapes=shapes_kind,

@@ -70,7 +70,7 @@ def window_rates(world, est: np.ndarray, true: np.ndarray, axis_est: np.ndarray,
 def main(argv=None) -> dict:
     from mapping import explore as X
     from mapping import smoother as SM
-    from mapping.contact_detect import load_default_detector
+    from mapping.contact_detect import detect_episode, load_default_detector
     from mapping.motion import predict_pads
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -94,7 +94,7 @@ def main(argv=None) -> dict:
             return a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
 
         truth, axis_true = centroid(rec["nodes"]), body_axis(rec["nodes"])
-        contact = load_default_detector()(rec["readings"], rec["valves"], rate)
+        contact = detect_episode(load_default_detector(), rec)
         imu = dict(gyro=rec["imu_gyro"], accel=rec["imu_accel"])
         pads = {s: predict_pads(rec["readings"], rec["valves"], SM.keyframes(T, rate), **imu, shapes=s, models=models)
                 for s in ("true", "recognised")}

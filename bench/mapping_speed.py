@@ -27,7 +27,7 @@ def main(argv=None) -> dict:
     from mapping import explore as X
     from mapping import reconstruct as RC
     from mapping import smoother as SM
-    from mapping.contact_detect import load_default_detector
+    from mapping.contact_detect import detect_episode, load_default_detector
     from mapping.motion import predict_pads
     from simdata.sensors import ImuModel
 
@@ -58,7 +58,7 @@ def main(argv=None) -> dict:
     recognizer, _ = X.load_recognizer(None)
 
     shapes, node_sigma = timed("recognise", lambda: X.recognise(recognizer, rec["readings"], rec["valves"]))
-    p = timed("contact_detector", lambda: load_default_detector()(rec["readings"], rec["valves"], rate))
+    p = timed("contact_detector", lambda: detect_episode(load_default_detector(), rec))
     idx = SM.keyframes(T, rate)
     imu = (rec["imu_gyro"], rec["imu_accel"])
     pads = timed("pad_model", lambda: predict_pads(rec["readings"], rec["valves"], idx, *imu, shapes="recognised"))

@@ -20,7 +20,7 @@ def main(argv=None) -> None:
     from mapping import evaluate as E
     from mapping import explore as X
     from mapping import smoother as SM
-    from mapping.contact_detect import load_default_detector
+    from mapping.contact_detect import detect_episode, load_default_detector
     from mapping.motion import load_motion
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -31,7 +31,7 @@ def main(argv=None) -> None:
         rec = X.load_episode(data, 0)
         T, rate = len(rec["time"]), rec["rate"]
         truth = X.body_path(rec["nodes"], rec["period"], rate)
-        contact = load_default_detector()(rec["readings"], rec["valves"], rate)
+        contact = detect_episode(load_default_detector(), rec)
         imu = dict(gyro=rec["imu_gyro"], accel=rec["imu_accel"])
         pads = pads_model.predict(rec["readings"], rec["valves"], SM.keyframes(T, rate), **imu)
         for seg in SEGMENTS:

@@ -111,7 +111,7 @@ def _contact_train(args) -> int:
 
     try:
         scores = train_detector(args.data, args.out, epochs=args.epochs, seed=args.seed,
-                                still_speed=None if args.still_speed <= 0 else args.still_speed / 1000.0)
+                                still_speed=None if args.still_speed <= 0 else args.still_speed / 1000.0, imu=args.imu)
     except (DatasetError, ValueError) as exc:
         print(f"mapping contact-train: error: {exc}", file=sys.stderr)
         return 2
@@ -205,6 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--still-speed", type=float, default=0.0,
                    help="label: bilateral contact with a waist slower than this, mm/s (default 0: contact alone, "
                         "the shipped detector's label)")
+    p.add_argument("--imu", action="store_true", help="the detector also reads the units' gyros and accelerometers")
     p.set_defaults(func=_contact_train)
     p = sub.add_parser("motion-train", help="train a learned pad or motion model on datasets' true unit poses")
     p.add_argument("--data", type=Path, nargs="+", required=True, help="one or more datasets (train / val splits)")

@@ -136,42 +136,103 @@ def score(p: np.ndarray, truth: np.ndarray, rate: float, threshold: float = 0.5)
 N_FEATURES = 52
 """Per unit and frame: valves (2), time since the grip command (1), settle speed (1), readings (24),
 reading slopes (24)."""
+IMU_FEATURES = 8
+"""Added with the IMU (``LearnedDetector(imu=True)``): the gyro's mean over the last 0.2 s (3, rad/s),
+its norm's log over 0.2 s and 1 s (2), the log of the accelerometer's change over 0.2 s and 1 s (2)
+and the 0.2 s mean specific force's norm minus g (1).  A unit pressed against the walls turns little:
+on the two-pad training crawls (D, 20 episodes) the 0.2 s gyro norm has median 4 deg/s while
+anchored and 23 deg/s otherwise (p90 22 vs 60), the 0.2 s change of the accelerometer 0.8 vs 4.6
+m/s^3; the BMI270-class noise is far below both."""
 _L0, _L1 = 0.05, 0.13  # the thread sensor's range, m (simdata.sensors defaults)
 
 
-def features(readings: np.ndarray, valves: np.ndarray, rate: float, window: float = 0.2) -> np.ndarray:
-    """Causal features of every unit and frame, ``(T, U, 52) float32`` (see :data:`N_FEATURES`)."""
+def features(readings: np.ndarray, valves: np.ndarray, rate: float, window: float = 0.2,
+             gyro: np.ndarray | None = None, accel: np.ndarray | None = None) -> np.ndarray:
+    """Causal features of every unit and frame.
+
+    Parameters
+    ----------
+    readings : (T, U, 24) float
+        Thread readings, m.
+    valves : (T, U, 2) float
+        Valve commands.
+    rate : float
+        Frame rate, Hz.
+    gyro, accel : (T, U, 3) float, optional
+        IMU readings (rad/s, m/s^2, sensor frame); both or neither.
+
+    Returns
+    -------
+    (T, U, 52) float32, or (T, U, 60) with the IMU (:data:`N_FEATURES`, :data:`IMU_FEATURES`)
+    """
     _, since, slope, speed = _grip_timing_and_slope(readings, valves, rate, window)
     speed = np.where(np.isfinite(speed), speed, 0.0)  # the learned model was trained with 0 before a full window
     v = np.asarray(valves, dtype=float)
     r = np.asarray(readings, dtype=float)
-    return np.concatenate([v, np.minimum(since, 3.0)[..., None], 10.0 * speed[..., None],
-                           (r - _L0) / (_L1 - _L0), 10.0 * slope], axis=-1).astype(np.float32)
+    parts = [v, np.minimum(since, 3.0)[..., None], 10.0 * speed[..., None], (r - _L0) / (_L1 - _L0), 10.0 * slope]
+    if (gyro is None) != (accel is None):
+        raise ValueError("contact features: give both gyro and accel, or neither")
+    if gyro is not None:
+        parts.append(_imu_features(np.asarray(gyro, dtype=float), np.asarray(accel, dtype=float), rate, window))
+    return np.concatenate(parts, axis=-1).astype(np.float32)
+
+
+def _causal_mean(x: np.ndarray, n: int) -> np.ndarray:
+    """Mean of frames k-n+1..k along axis 0 (fewer at the start)."""
+    c = np.cumsum(x, axis=0)
+    out = c.copy()
+    out[n:] -= c[:-n]
+    return out / np.minimum(np.arange(1, len(x) + 1), n).reshape((-1,) + (1,) * (x.ndim - 1))
+
+
+def _imu_features(gyro: np.ndarray, accel: np.ndarray, rate: float, window: float) -> np.ndarray:
+    """The :data:`IMU_FEATURES` of ``(T, U, 3)`` gyro and accel readings, ``(T, U, 8)``."""
+    n, n1 = max(2, int(round(window * rate))), max(2, int(round(1.0 * rate)))
+    g_short = _causal_mean(gyro, n)
+    a_short, a_long = _causal_mean(accel, n), _causal_mean(accel, n1)
+
+    def change(a_mean, k):  # |mean over the last window - mean over the window before it|, per s
+        d = np.zeros(a_mean.shape[:2])
+        d[k:] = np.linalg.norm(a_mean[k:] - a_mean[:-k], axis=-1) * rate / k
+        return np.log1p(d)
+
+    return np.concatenate([g_short, np.log1p(np.degrees(np.linalg.norm(g_short, axis=-1)))[..., None],
+                           np.log1p(np.degrees(np.linalg.norm(_causal_mean(gyro, n1), axis=-1)))[..., None],
+                           change(a_short, n)[..., None], change(a_long, n1)[..., None],
+                           (np.linalg.norm(a_short, axis=-1) - 9.81)[..., None]], axis=-1)
 
 
 class LearnedDetector:
     """A small MLP on :func:`features` (shared over units), trained on ``contact_truth/bilateral``.
 
-    Load a trained one with :meth:`load`; train with :func:`train_detector`.
+    Load a trained one with :meth:`load`; train with :func:`train_detector`.  With ``imu`` it also
+    reads the unit's gyro and accelerometer (:data:`IMU_FEATURES`) and must be called with them.
     """
 
-    def __init__(self, hidden: int = 32, seed: int = 0):
+    def __init__(self, hidden: int = 32, seed: int = 0, imu: bool = False):
         import torch
 
         g = torch.Generator().manual_seed(seed)
-        self.hidden = hidden
-        self.net = torch.nn.Sequential(torch.nn.Linear(N_FEATURES, hidden), torch.nn.ReLU(),
+        self.hidden, self.imu = hidden, bool(imu)
+        self.n_features = N_FEATURES + (IMU_FEATURES if imu else 0)
+        self.net = torch.nn.Sequential(torch.nn.Linear(self.n_features, hidden), torch.nn.ReLU(),
                                        torch.nn.Linear(hidden, hidden), torch.nn.ReLU(), torch.nn.Linear(hidden, 1))
         for p in self.net.parameters():  # seeded initialisation, no global RNG
             with torch.no_grad():
                 p.copy_((torch.rand(p.shape, generator=g) * 2 - 1) / np.sqrt(p.shape[-1]))
-        self.mean = np.zeros(N_FEATURES, np.float32)
-        self.std = np.ones(N_FEATURES, np.float32)
+        self.mean = np.zeros(self.n_features, np.float32)
+        self.std = np.ones(self.n_features, np.float32)
 
-    def __call__(self, readings: np.ndarray, valves: np.ndarray, rate: float) -> np.ndarray:
+    def __call__(self, readings: np.ndarray, valves: np.ndarray, rate: float,
+                 gyro: np.ndarray | None = None, accel: np.ndarray | None = None) -> np.ndarray:
+        """``p (T, U)`` from readings (T, U, 24), valves (T, U, 2) and, for an IMU detector, gyro and
+        accel (T, U, 3); a detector without the IMU ignores them."""
         import torch
 
-        f = (features(readings, valves, rate) - self.mean) / self.std
+        if self.imu and (gyro is None or accel is None):
+            raise ValueError("this contact detector reads the IMU: pass gyro and accel (T, U, 3)")
+        f = features(readings, valves, rate, gyro=gyro if self.imu else None, accel=accel if self.imu else None)
+        f = (f - self.mean) / self.std
         with torch.no_grad():
             return torch.sigmoid(self.net(torch.from_numpy(f))[..., 0]).numpy().astype(np.float64)
 
@@ -191,7 +252,7 @@ class LearnedDetector:
         import hashlib
 
         write_json_atomic(d / "detector.json", {"format": "contact-detector", "version": 1, "hidden": self.hidden,
-                                                "n_features": N_FEATURES, "sha256": hashlib.sha256(blob).hexdigest(),
+                                                "n_features": self.n_features, "imu": self.imu, "sha256": hashlib.sha256(blob).hexdigest(),
                                                 "extra": extra or {}})
         return d
 
@@ -204,12 +265,13 @@ class LearnedDetector:
 
         d = Path(directory)
         meta = read_json(d / "detector.json", "contact detector")
-        if meta.get("format") != "contact-detector" or meta.get("n_features") != N_FEATURES:
+        imu = bool(meta.get("imu", False))
+        if meta.get("format") != "contact-detector" or meta.get("n_features") != N_FEATURES + (IMU_FEATURES if imu else 0):
             raise ValueError(f"{d / 'detector.json'}: not a contact detector of this version")
         blob = read_verified(d / "detector.safetensors", meta.get("sha256"), ValueError, "weights")
         try:
             t = st_load(blob)
-            det = cls(hidden=int(meta["hidden"]))
+            det = cls(hidden=int(meta["hidden"]), imu=imu)
             det.mean, det.std = t.pop("mean").numpy(), t.pop("std").numpy()
             det.net.load_state_dict(t)
         except Exception as exc:  # noqa: BLE001 -- any malformed file is one line
@@ -230,6 +292,18 @@ drifts less touch only; with the IMU it tied the two-pad detector, which stays t
 (``docs/mapping.md``, ninth session)."""
 
 DEFAULT_DETECTOR_DIR = DEFAULT_DETECTOR_DIRS["all"]
+
+
+def detect_episode(detector, rec: dict, imu: bool = True) -> np.ndarray:
+    """``p (T, U)`` of a detector on an episode as :func:`mapping.explore.load_episode` returns it.
+
+    ``imu``: the sensor set has the IMU, so a :class:`LearnedDetector` that reads it gets the
+    episode's gyro and accel (with ``imu=False`` such a detector is refused: touch-only rows never
+    see the IMU).  Other detectors read the threads and valves only.
+    """
+    if isinstance(detector, LearnedDetector) and imu:
+        return detector(rec["readings"], rec["valves"], rec["rate"], rec["imu_gyro"], rec["imu_accel"])
+    return detector(rec["readings"], rec["valves"], rec["rate"])
 
 
 def load_default_detector(sensors: str = "all") -> LearnedDetector:
@@ -289,7 +363,7 @@ def _finite_mean(values) -> float | None:
 
 
 def train_detector(data, out, epochs: int = 30, seed: int = 0, max_frames: int = 400_000,
-                   still_speed: float | None = None) -> dict:
+                   still_speed: float | None = None, imu: bool = False) -> dict:
     """Train a :class:`LearnedDetector` on datasets' train splits, select on val; save it into ``out``.
 
     ``data`` is one dataset directory or a list of them (e.g. the two-pad and the six-pad robot's:
@@ -298,6 +372,7 @@ def train_detector(data, out, epochs: int = 30, seed: int = 0, max_frames: int =
 
     The label is :func:`anchored_truth`: bilateral contact (the shipped detector's) or, with
     ``still_speed`` (m/s, e.g. :data:`STILL_SPEED`), contact with a waist slower than that.
+    ``imu``: the detector also reads ``imu/gyro`` and ``imu/accel`` (format v3 datasets).
 
     Returns
     -------
@@ -315,14 +390,19 @@ def train_detector(data, out, epochs: int = 30, seed: int = 0, max_frames: int =
     for d, ds in zip(paths, sets):
         if ds.rate_hz != rate:
             raise ValueError(f"{d}: frame rate {ds.rate_hz} Hz, but {paths[0]} has {rate} Hz; train on one rate")
-    keys = ["thread/reading", "valves", "contact_truth/bilateral", "nodes/world"]
+    keys = ["thread/reading", "valves", "contact_truth/bilateral", "nodes/world"] + (["imu/gyro", "imu/accel"] if imu else [])
+    n_feat = N_FEATURES + (IMU_FEATURES if imu else 0)
+
+    def feats(a):
+        return features(a["thread/reading"], a["valves"], rate, gyro=a.get("imu/gyro") if imu else None,
+                        accel=a.get("imu/accel") if imu else None)
 
     def split(name):
         X, Y, eps = [], [], []
         for ds, e in ((ds, e) for ds in sets for e in ds.episodes(name)):
             a = ds.load(e["index"], keys)
             a["anchored"] = anchored_truth(a["contact_truth/bilateral"], a["nodes/world"], rate, still_speed)
-            X.append(features(a["thread/reading"], a["valves"], rate).reshape(-1, N_FEATURES))
+            X.append(feats(a).reshape(-1, n_feat))
             Y.append(a["anchored"].reshape(-1).astype(np.float32))
             eps.append(a)
         return (np.concatenate(X), np.concatenate(Y), eps) if X else (None, None, [])
@@ -335,7 +415,7 @@ def train_detector(data, out, epochs: int = 30, seed: int = 0, max_frames: int =
     if len(Xtr) > max_frames:
         keep = rng.choice(len(Xtr), max_frames, replace=False)
         Xtr, Ytr = Xtr[keep], Ytr[keep]
-    det = LearnedDetector(seed=seed)
+    det = LearnedDetector(seed=seed, imu=imu)
     det.mean, det.std = Xtr.mean(axis=0), Xtr.std(axis=0) + 1e-6
     xt = torch.from_numpy((Xtr - det.mean) / det.std)
     yt = torch.from_numpy(Ytr)
@@ -359,14 +439,15 @@ def train_detector(data, out, epochs: int = 30, seed: int = 0, max_frames: int =
     det.net.load_state_dict(best_state)
     scores = {}
     for name, d in (("learned", det), ("settle", SettleDetector()), ("valves", valve_detector)):
-        per = [score(d(a["thread/reading"], a["valves"], rate), a["anchored"], rate) for a in val_eps]
+        per = [score(d(a["thread/reading"], a["valves"], rate, a.get("imu/gyro"), a.get("imu/accel")) if d is det else
+                     d(a["thread/reading"], a["valves"], rate), a["anchored"], rate) for a in val_eps]
         scores[name] = {k: _finite_mean([p[k] for p in per]) for k in ("precision", "recall", "f1",
                                                                          "onset_delay_s", "missed_onsets")}
     det.save(out, extra={"data": ", ".join(map(str, paths)), "val_bce": best, "val_scores": scores, "epochs": epochs, "seed": seed,
-                         "train_frames": int(len(Xtr)), "still_speed": still_speed,
+                         "train_frames": int(len(Xtr)), "still_speed": still_speed, "imu": imu,
                          "label": "bilateral contact" + ("" if still_speed is None else f" and waist speed < {still_speed} m/s")})
     return scores
 
 
-__all__ = ["SettleDetector", "valve_detector", "score", "features", "LearnedDetector", "train_detector", "N_FEATURES",
-           "load_default_detector", "DEFAULT_DETECTOR_DIR", "DEFAULT_DETECTOR_DIRS", "anchored_truth", "STILL_SPEED"]
+__all__ = ["SettleDetector", "valve_detector", "score", "features", "LearnedDetector", "train_detector", "N_FEATURES", "IMU_FEATURES",
+           "load_default_detector", "detect_episode", "DEFAULT_DETECTOR_DIR", "DEFAULT_DETECTOR_DIRS", "anchored_truth", "STILL_SPEED"]

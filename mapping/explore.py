@@ -399,12 +399,12 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     T = len(rec["time"])
     imu_model = ImuModel(**rec["imu_model"]) if rec["imu_model"] else None
     traj_true = body_path(rec["nodes"], period, rate)
-    from mapping.contact_detect import SettleDetector, load_default_detector, score as score_detection
+    from mapping.contact_detect import SettleDetector, detect_episode, load_default_detector, score as score_detection
 
     contact = {"valves": O.grip_from_valves(rec["valves"]).astype(float),
                "settle": SettleDetector()(rec["readings"], rec["valves"], rate),
-               "learned": load_default_detector("all")(rec["readings"], rec["valves"], rate),
-               "learned_touch": load_default_detector("touch")(rec["readings"], rec["valves"], rate),
+               "learned": detect_episode(load_default_detector("all"), rec),
+               "learned_touch": detect_episode(load_default_detector("touch"), rec, imu=False),
                "truth": rec["contact_truth"]["bilateral"]}  # (T, U) probability that a unit is anchored
     grips = {k: v > 0.5 for k, v in contact.items()}
 

@@ -366,7 +366,7 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
 
         recognizer, _ = load_recognizer(None)
     if target == "pad":
-        from .contact_detect import LearnedDetector, load_default_detector
+        from .contact_detect import LearnedDetector, detect_episode, load_default_detector
 
         contact_model = load_default_detector(sensors) if detector is None else LearnedDetector.load(detector)
     splits: dict = {"train": ([], []), "val": ([], [])}
@@ -377,7 +377,7 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
             if split not in splits:
                 continue
             rec = load_episode(d, e["index"])
-            contact = None if contact_model is None else contact_model(rec["readings"], rec["valves"], rec["rate"])
+            contact = None if contact_model is None else detect_episode(contact_model, rec, imu=sensors == "all")
             est = None
             if recognizer is not None:
                 from .explore import recognise

@@ -134,3 +134,35 @@ def test_contact_detector_trains_on_anchored_and_still_and_on_several_datasets(t
     with pytest.raises(ValueError, match="frame rate 25.0 Hz"):
         train_detector([data, other], tmp_path / "det3", epochs=1)
     assert not (tmp_path / "det3").exists()  # nothing written
+
+
+def test_imu_detector_trains_loads_and_demands_the_imu(crawl, tmp_path):
+    """``contact-train --imu``: the detector also reads the gyro and accelerometer (a documented
+    experiment: on the development crawls it detects no better than the touch one)."""
+    from mapping.cli import main as mapping_main
+    from mapping.contact_detect import IMU_FEATURES, N_FEATURES, LearnedDetector, features
+    from simdata.generate import GenerateConfig, generate_dataset
+
+    r, v, g, a = crawl["thread/reading"], crawl["valves"], crawl["imu/gyro"], crawl["imu/accel"]
+    f = features(r, v, 50.0, gyro=g, accel=a)
+    assert f.shape == r.shape[:2] + (N_FEATURES + IMU_FEATURES,) and np.isfinite(f).all()
+    np.testing.assert_array_equal(f[..., :N_FEATURES], features(r, v, 50.0))
+    np.testing.assert_array_equal(f[:300], features(r[:300], v[:300], 50.0, gyro=g[:300], accel=a[:300]))  # causal
+    # a unit that turns reads a larger gyro feature than one that does not
+    still = features(r[:100], v[:100], 50.0, gyro=np.zeros((100, 5, 3)), accel=np.tile([0, 0, 9.81], (100, 5, 1)))
+    turning = features(r[:100], v[:100], 50.0, gyro=np.full((100, 5, 3), 0.3), accel=np.tile([0, 0, 9.81], (100, 5, 1)))
+    assert np.all(turning[20:, :, N_FEATURES + 3] > still[20:, :, N_FEATURES + 3] + 1.0)
+    with pytest.raises(ValueError, match="both gyro and accel"):
+        features(r, v, 50.0, gyro=g)
+
+    data = tmp_path / "ds"
+    generate_dataset(data, GenerateConfig(episodes=4, worlds=("cave", "pipe", "channel"), seed=28, duration=2.0,
+                                          eval_duration=0.0, rate=50.0, random_start=False), workers=1)
+    out = tmp_path / "det"
+    assert mapping_main(["contact-train", "--data", str(data), "--out", str(out), "--epochs", "1", "--imu"]) == 0
+    det = LearnedDetector.load(out)
+    assert det.imu and det.n_features == N_FEATURES + IMU_FEATURES
+    p = det(r, v, 50.0, g, a)
+    assert p.shape == r.shape[:2] and np.all((p >= 0) & (p <= 1))
+    with pytest.raises(ValueError, match="reads the IMU"):
+        det(r, v, 50.0)
