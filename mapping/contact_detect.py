@@ -280,16 +280,19 @@ class LearnedDetector:
         return det
 
 
-DEFAULT_DETECTOR_DIRS = {"all": Path(__file__).resolve().parent / "contact_model",
+DEFAULT_DETECTOR_DIRS = {"all": Path(__file__).resolve().parent / "contact_model_imu",
                          "touch": Path(__file__).resolve().parent / "contact_model_touch"}
 """The shipped learned detectors per sensor set (``mapping explore --sensors``), each trained by
 :func:`train_detector` (its ``detector.json`` says on what and why it was chosen).
 
-Neither reads the IMU; each is the one the sensor set's pad models were trained on and chosen
-with.  ``touch``: trained on the two-pad set plus 48 six-pad 120 s caves and pipes (the robot
-``mapping explore`` drives), which detects better (development crawls F1 0.82 -> 0.89) and
-drifts less touch only; with the IMU it tied the two-pad detector, which stays there
-(``docs/mapping.md``, ninth session)."""
+``all`` (``contact_model_imu``) also reads each unit's gyro and accelerometer
+(:data:`IMU_FEATURES`); trained on four datasets of both robots, it replaced the two-pad detector
+without the IMU in the eleventh session (held-out headline drift 6.60 -> 6.48 % median, 7.70 ->
+7.39 % mean; ``docs/mapping.md``); the shipped ``pad_all`` models were trained on that older
+detector's grips and run beside it as measured.  ``touch`` reads no IMU: trained on the two-pad
+set plus 48 six-pad 120 s caves and pipes (the robot ``mapping explore`` drives), which detects
+better (development crawls F1 0.82 -> 0.89) and drifts less touch only; the touch pad models were
+trained on its grips."""
 
 DEFAULT_DETECTOR_DIR = DEFAULT_DETECTOR_DIRS["all"]
 

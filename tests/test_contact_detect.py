@@ -39,7 +39,8 @@ def test_shipped_learned_detector_loads_safely_and_beats_the_valves(crawl, tmp_p
 
     det = load_default_detector(sensors)
     truth = crawl["contact_truth/bilateral"].astype(bool)
-    p = det(crawl["thread/reading"], crawl["valves"], 50.0)
+    imu = (crawl["imu/gyro"], crawl["imu/accel"]) if sensors == "all" else ()  # the touch one never sees it
+    p = det(crawl["thread/reading"], crawl["valves"], 50.0, *imu)
     assert p.shape == truth.shape and np.all((p >= 0) & (p <= 1))
     learned = score(p, truth, 50.0)
     valves = score(valve_detector(crawl["thread/reading"], crawl["valves"], 50.0), truth, 50.0)
@@ -61,7 +62,7 @@ def test_each_sensor_sets_pad_models_were_trained_on_its_detector():
     """The pad models learn the motion of the intervals one detector calls anchored: the pair ships together."""
     import json
 
-    from mapping.contact_detect import DEFAULT_DETECTOR_DIRS
+    from mapping.contact_detect import DEFAULT_DETECTOR_DIRS, load_default_detector
     from mapping.motion import MODEL_ROOT
 
     root = DEFAULT_DETECTOR_DIRS["all"].parent.parent
@@ -69,6 +70,8 @@ def test_each_sensor_sets_pad_models_were_trained_on_its_detector():
         extra = json.loads((MODEL_ROOT / name / "config.json").read_text())["extra"]
         assert (root / extra["detector"]).resolve() == DEFAULT_DETECTOR_DIRS["touch"]
     assert DEFAULT_DETECTOR_DIRS["touch"] != DEFAULT_DETECTOR_DIRS["all"]
+    # the touch-only stack never reads the IMU; the all one does
+    assert not load_default_detector("touch").imu and load_default_detector("all").imu
 
 
 def test_accelerometer_tilt_reduces_odometry_drift(crawl):

@@ -299,7 +299,7 @@ def test_learned_models_run_in_the_streaming_smoother_on_a_real_crawl(crawl):
     imu = (c["imu/gyro"], c["imu/accel"])
     pads = MO.load_motion(sensors="all", target="pad").predict(c["thread/reading"], c["valves"], idx, *imu)
     motion = MO.load_motion(sensors="all", target="motion").predict(c["thread/reading"], c["valves"], idx, *imu)
-    p = load_default_detector()(c["thread/reading"], c["valves"], 50.0)
+    p = load_default_detector()(c["thread/reading"], c["valves"], 50.0, c["imu/gyro"], c["imu/accel"])
     seen = []
     out = SM.smooth(shapes, p, R[0], t[0], 50.0, gyro=imu[0], accel=imu[1], pads=pads, motion=motion,
                     progress=seen.append)
