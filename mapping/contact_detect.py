@@ -289,7 +289,8 @@ DEFAULT_DETECTOR_DIRS = {"all": Path(__file__).resolve().parent / "contact_model
 (:data:`IMU_FEATURES`); trained on four datasets of both robots, it replaced the two-pad detector
 without the IMU in the eleventh session (held-out headline drift 6.60 -> 6.48 % median, 7.70 ->
 7.39 % mean; ``docs/mapping.md``); the shipped ``pad_all`` models were trained on that older
-detector's grips and run beside it as measured.  ``touch`` reads no IMU: trained on the two-pad
+detector's grips and run beside it as measured (retrained on its grips they failed the held-out
+check).  ``touch`` reads no IMU: trained on the two-pad
 set plus 48 six-pad 120 s caves and pipes (the robot ``mapping explore`` drives), which detects
 better (development crawls F1 0.82 -> 0.89) and drifts less touch only; the touch pad models were
 trained on its grips."""
