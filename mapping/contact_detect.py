@@ -144,6 +144,7 @@ on the two-pad training crawls (D, 20 episodes) the 0.2 s gyro norm has median 4
 anchored and 23 deg/s otherwise (p90 22 vs 60), the 0.2 s change of the accelerometer 0.8 vs 4.6
 m/s^3; the BMI270-class noise is far below both."""
 _L0, _L1 = 0.05, 0.13  # the thread sensor's range, m (simdata.sensors defaults)
+_ACCEL_OFFSET = 9.81  # m/s^2: a fixed offset of one input (about g), not physics; the learned normalisation absorbs it
 
 
 def features(readings: np.ndarray, valves: np.ndarray, rate: float, window: float = 0.2,
@@ -199,7 +200,7 @@ def _imu_features(gyro: np.ndarray, accel: np.ndarray, rate: float, window: floa
     return np.concatenate([g_short, np.log1p(np.degrees(np.linalg.norm(g_short, axis=-1)))[..., None],
                            np.log1p(np.degrees(np.linalg.norm(_causal_mean(gyro, n1), axis=-1)))[..., None],
                            change(a_short, n)[..., None], change(a_long, n1)[..., None],
-                           (np.linalg.norm(a_short, axis=-1) - 9.81)[..., None]], axis=-1)
+                           (np.linalg.norm(a_short, axis=-1) - _ACCEL_OFFSET)[..., None]], axis=-1)
 
 
 class LearnedDetector:
