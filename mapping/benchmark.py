@@ -2,7 +2,10 @@
 
 Every ``(world, seed)`` is one ``mapping explore`` run (:func:`mapping.explore.explore`) into
 ``OUT/runs/{world}-{seed}/``; a run whose ``metrics.json`` is already there and readable is not run
-again, so a killed benchmark resumes where it stopped.  ``OUT/benchmark.json`` holds, per world
+again, so a killed benchmark resumes where it stopped.  A world in which the robot has no safe
+start (``simdata.sim.PlacementError``: every candidate start leaves a geom within the clearance of
+a wall), or whose simulation diverges, is skipped with a warning and listed with its reason in
+``benchmark.json["skipped"]``; the others are aggregated.  ``OUT/benchmark.json`` holds, per world
 and overall, the mean, sd (sample, ddof 1), median and worst (and n) of every headline metric and
 of every numeric attribution entry, and the list of runs; ``OUT/report.html`` compares them.
 
@@ -89,7 +92,13 @@ def aggregate(runs: list[dict]) -> dict:
 
 
 def _run_one(cfg: dict, out: str) -> dict:
-    """Worker entry: one exploration (skipped if its metrics are already on disk)."""
+    """Worker entry: one exploration (skipped if its metrics are already on disk).
+
+    Returns its metrics, or ``{"skipped": reason}`` where the world has no safe start or the
+    simulation diverged (``simdata.sim.SimulationDiverged``, logged with world, seed and time).
+    """
+    from simdata.sim import SimulationDiverged
+
     from .explore import explore
 
     path = Path(out) / "metrics.json"
@@ -98,7 +107,10 @@ def _run_one(cfg: dict, out: str) -> dict:
             return json.loads(path.read_text())
         except (OSError, ValueError):
             log.warning("%s: unreadable, running again", path)
-    return explore(ExploreConfig(**cfg), out)
+    try:
+        return explore(ExploreConfig(**cfg), out)
+    except SimulationDiverged as exc:  # includes PlacementError: no safe start in this world
+        return {"skipped": str(exc)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -177,9 +189,16 @@ def benchmark(config: BenchmarkConfig, out, workers: int = 1, backend: str = "lo
             futures = {pool.submit(_run_one, *job): key for key, job in jobs.items()}
             for f in as_completed(futures):
                 done(futures[f], f.result())
+    skipped = [{"world": w, "seed": s, "reason": results[(w, s)]["skipped"]} for w, s in config.runs()
+               if "skipped" in results[(w, s)]]
+    for r in skipped:
+        log.warning("benchmark: %s seed %d skipped: %s", r["world"], r["seed"], r["reason"])
     runs = [{"world": w, "seed": s, "dir": str(Path("runs") / f"{w}-{s}"),
-             "metrics": {k: v for k, v in results[(w, s)].items() if k != "timings_s"}} for w, s in config.runs()]
-    doc = {"config": dataclasses.asdict(config), **aggregate(runs),
+             "metrics": {k: v for k, v in results[(w, s)].items() if k != "timings_s"}} for w, s in config.runs()
+            if "skipped" not in results[(w, s)]]
+    if not runs:
+        raise ExploreError(f"benchmark: no run could start ({skipped[0]['reason']})")
+    doc = {"config": dataclasses.asdict(config), **aggregate(runs), "skipped": skipped,
            "runs": [{k: r[k] for k in ("world", "seed", "dir")} | {"headline": {k: v for k, v in _flatten(r["metrics"]).items()
                                                                               if k in HEADLINE}} for r in runs]}
     write_json_atomic(out / "benchmark.json", doc)
@@ -211,7 +230,11 @@ def write_benchmark_report(path, doc: dict) -> Path:
     parts.append("</table><h2>Runs</h2><ul>")
     for r in doc["runs"]:
         parts.append(f"<li><a href='{esc(r['dir'])}/report.html'>{esc(r['world'])} seed {r['seed']}</a></li>")
-    parts.append("</ul></body></html>")
+    parts.append("</ul>")
+    if doc.get("skipped"):
+        parts.append("<h2>Skipped</h2><ul>" + "".join(
+            f"<li>{esc(r['world'])} seed {r['seed']}: {esc(r['reason'])}</li>" for r in doc["skipped"]) + "</ul>")
+    parts.append("</body></html>")
     write_text_atomic(path, "\n".join(parts))
     return Path(path)
 

@@ -43,9 +43,11 @@ def _explore(args) -> int:
         bar.set_description(f"explore: {stage}")
         bar.refresh()
 
+    from simdata.sim import SimulationDiverged
+
     try:
         metrics = explore(config, args.out, progress=progress)
-    except (DatasetError, ValueError) as exc:
+    except (DatasetError, SimulationDiverged, ValueError) as exc:  # e.g. no safe start in this world
         bar.close()
         print(f"mapping explore: error: {exc}", file=sys.stderr)
         return 2

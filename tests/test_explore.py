@@ -142,3 +142,46 @@ def test_tiny_benchmark_aggregates_and_resumes(tmp_path, tiny_model):
     assert (tmp_path / "b" / "runs" / "pipe-0" / "metrics.json").stat().st_mtime_ns == kept
     assert (tmp_path / "b" / "benchmark.json").read_bytes() == first
     assert (tmp_path / "b" / "report.html").stat().st_size > 1000
+
+
+def test_benchmark_skips_a_world_without_a_safe_start(tmp_path, tiny_model, monkeypatch, capsys):
+    """A world that admits no safe start is listed as skipped; the other runs are still aggregated."""
+    from mapping import explore as X
+    from simdata.sim import PlacementError
+
+    real = X.explore
+
+    def explore(config, out, **kw):
+        if config.seed == 1:  # as simdata.sim raises it when every candidate start touches a wall
+            raise PlacementError(f"no safe start in world {config.world!r} seed 1: 21 candidate(s) tried")
+        return real(config, out, **kw)
+
+    monkeypatch.setattr(X, "explore", explore)
+    args = ["benchmark", "--worlds", "pipe", "--seeds", "0-1", "--length", "1.5", "--travel", "0.05",
+            "--max-time", "2", "--ablation", "light", "--model", str(tiny_model), "--out", str(tmp_path / "b"),
+            "--no-progress"]
+    assert mapping_main(args) == 0
+    doc = json.loads((tmp_path / "b" / "benchmark.json").read_text())
+    assert doc["overall"]["drift_pct"]["n"] == 1 and [r["seed"] for r in doc["runs"]] == [0]
+    assert doc["skipped"] == [{"world": "pipe", "seed": 1,
+                               "reason": "no safe start in world 'pipe' seed 1: 21 candidate(s) tried"}]
+    assert "no safe start" in (tmp_path / "b" / "report.html").read_text()
+    # no run can start: one line, exit 2
+    capsys.readouterr()
+    assert mapping_main([*args[:4], "1", *args[5:-3], "--out", str(tmp_path / "c"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "no run could start" in err and "seed 1" in err
+
+
+def test_explore_without_a_safe_start_fails_in_one_line(tmp_path, tiny_model, monkeypatch, capsys):
+    from mapping import explore as X
+    from simdata.sim import PlacementError
+
+    def explore(config, out, **kw):
+        raise PlacementError(f"no safe start in world {config.world!r} seed {config.seed}: 21 candidate(s) tried")
+
+    monkeypatch.setattr(X, "explore", explore)
+    assert mapping_main(["explore", "--world", "cave", "--seed", "8", "--model", str(tiny_model), "--out",
+                         str(tmp_path / "e"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "mapping explore: error: no safe start in world 'cave' seed 8: 21 candidate(s) tried"
