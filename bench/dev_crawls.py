@@ -9,7 +9,7 @@ fall crawls (explore pipes of seeds 212, 220 and 224, 150 s: each holds a shaft 
 the robot falls 0.2-1 m in it), on which fall handling is developed; like the others, never scored.
 ``--seeds A-B`` records instead the cave and pipe of each seed from A to B at 250 s (``more-...``):
 eleven crawls do not resolve drift differences under about a point (``docs/mapping.md``), so
-seeds 103-107 extend the set (the benchmark's seeds 0-4 stay held out; seeds below 100 are refused).
+seeds 103-107 and 108-115 extend the set (the benchmark's seeds 0-9 stay held out; seeds below 100 are refused).
 
     .venv/bin/python bench/dev_crawls.py OUT [--workers 2] [--falls | --seeds 103-107]
 """
