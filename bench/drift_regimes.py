@@ -14,8 +14,8 @@ From the simulator's truth of each episode (never an input of the mapping), per 
 * ``roll``: the middle unit's net rotation about its own axis, degrees (reported, not a class:
   every explore crawl measured rolls 170-1120 degrees in 250 s).
 
-A run is ``fall`` / ``wedge`` / ``stall`` / ``ungripped`` where the figure passes its threshold, ``clean`` where
-none does, and the script prints the drift (``metrics.json``) per run and per class (a run
+A run is ``fall`` / ``wedge`` / ``stall`` / ``ungripped`` where the figure passes its threshold,
+``clean`` where none does, and the script prints the drift (``metrics.json``) per run and per class (a run
 can be in several).  ``RUN`` is a ``mapping run`` output folder; its episode is ``RUN/episode``
 (``mapping benchmark`` layout) or ``--episodes DIR`` / ``RUN``'s name ``/ episode``
 (``bench/odometry_ablation.py`` re-maps).
@@ -40,10 +40,12 @@ STALL_MM = 5.0
 GRIP_SHARE = 0.4
 THRESHOLDS = {"fall": 0.1, "wedge": 10.0, "stall": 0.3, "ungripped": 0.3}
 """A run is in a class where its figure exceeds this (m, unit-s, share of windows, share of windows)."""
+FIGURES = {"fall": "fall_m", "wedge": "wedge_unit_s", "stall": "stall_share", "ungripped": "ungripped_share"}
+"""The figure of :func:`regimes` that decides each class."""
 
 
 def regimes(rec: dict) -> dict:
-    """The four figures of one episode (``mapping.explore.load_episode``'s dict)."""
+    """The figures of one episode (:data:`FIGURES` and ``roll_deg``) (``mapping.explore.load_episode``'s dict)."""
     from mapping import explore as X
 
     rate = rec["rate"]
@@ -68,8 +70,7 @@ def regimes(rec: dict) -> dict:
 
 
 def classify(fig: dict) -> list[str]:
-    keys = {"fall": "fall_m", "wedge": "wedge_unit_s", "stall": "stall_share", "ungripped": "ungripped_share"}
-    out = [name for name, k in keys.items() if fig[k] > THRESHOLDS[name]]
+    out = [name for name, k in FIGURES.items() if fig[k] > THRESHOLDS[name]]
     return out or ["clean"]
 
 
@@ -97,17 +98,19 @@ def main(argv=None) -> dict:
                      "classes": classify(fig)})
         r = rows[-1]
         print(f"{r['run']:>12}: drift {r['drift_pct']:5.1f} %  progress {r['progress_m']:.2f} m  fall "
-              f"{r['fall_m']:.2f} m  wedge {r['wedge_unit_s']:4.0f} unit-s  stall {r['stall_share']:.2f}  ungripped {r['ungripped_share']:.2f}  roll "
-              f"{r['roll_deg']:5.0f} deg  {','.join(r['classes'])}", flush=True)
+              f"{r['fall_m']:.2f} m  wedge {r['wedge_unit_s']:4.0f} unit-s  stall {r['stall_share']:.2f}  "
+              f"ungripped {r['ungripped_share']:.2f}  roll {r['roll_deg']:5.0f} deg  {','.join(r['classes'])}",
+              flush=True)
     summary = {}
     for name in ("clean", *THRESHOLDS):
         d = np.array([r["drift_pct"] for r in rows if name in r["classes"]])
         if len(d):
             summary[name] = {"n": int(len(d)), "median": float(np.median(d)), "mean": float(d.mean()),
                              "worst": float(d.max())}
-            print(f"{name:>6}: {len(d):2d} runs, drift median {np.median(d):5.1f} %, mean {d.mean():5.1f}, worst {d.max():5.1f}")
-    out = {"thresholds": THRESHOLDS, "gait_grip_s": GAIT_GRIP_S, "window_s": WINDOW_S, "stall_mm": STALL_MM, "grip_share": GRIP_SHARE,
-           "runs": rows, "classes": summary}
+            print(f"{name:>9}: {len(d):2d} runs, drift median {np.median(d):5.1f} %, mean {d.mean():5.1f}, "
+                  f"worst {d.max():5.1f}")
+    out = {"thresholds": THRESHOLDS, "gait_grip_s": GAIT_GRIP_S, "window_s": WINDOW_S, "stall_mm": STALL_MM,
+           "grip_share": GRIP_SHARE, "runs": rows, "classes": summary}
     if a.json:
         a.json.write_text(json.dumps(out, indent=1))
     return out
