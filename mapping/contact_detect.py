@@ -17,6 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from simdata.robot import GRAVITY
+from simdata.sensors import SensorModel
+
 
 @dataclasses.dataclass(frozen=True)
 class SettleDetector:
@@ -143,8 +146,8 @@ and the 0.2 s mean specific force's norm minus g (1).  A unit pressed against th
 on the two-pad training crawls (D, 20 episodes) the 0.2 s gyro norm has median 4 deg/s while
 anchored and 23 deg/s otherwise (p90 22 vs 60), the 0.2 s change of the accelerometer 0.8 vs 4.6
 m/s^3; the BMI270-class noise is far below both."""
-_L0, _L1 = 0.05, 0.13  # the thread sensor's range, m (simdata.sensors defaults)
-_ACCEL_OFFSET = 9.81  # m/s^2: a fixed offset of one input (about g), not physics; the learned normalisation absorbs it
+_L0, _L1 = SensorModel().range_min, SensorModel().range_max  # the thread sensor's range, m
+_ACCEL_OFFSET = GRAVITY  # m/s^2: a fixed offset of one input (the world's g); the learned normalisation absorbs it
 
 
 def features(readings: np.ndarray, valves: np.ndarray, rate: float, window: float = 0.2,

@@ -26,6 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
+from simdata.params import GEOMETRY
+from simdata.sensors import G0
+
 logger = logging.getLogger(__name__)
 
 WINDOW = 10
@@ -83,7 +86,7 @@ class MotionConfig:
 def frame_features(readings: np.ndarray, valves: np.ndarray, gyro=None, accel=None,
                    neighbours: bool = False) -> np.ndarray:
     """Per-frame features of every unit, ``(T, U, F) float32`` (see the module docstring)."""
-    r = (np.asarray(readings, dtype=float) - 0.05) / 0.02
+    r = (np.asarray(readings, dtype=float) - GEOMETRY.natural_length) / 0.02
     v = np.asarray(valves, dtype=float)
     T, U = v.shape[:2]
     nb = np.zeros((T, U, 4))
@@ -96,7 +99,7 @@ def frame_features(readings: np.ndarray, valves: np.ndarray, gyro=None, accel=No
         nr[:, :-1, 24:] = r[:, 1:]
         parts.append(nr)
     if gyro is not None:
-        parts += [np.asarray(gyro, dtype=float) / 0.5, np.asarray(accel, dtype=float) / 9.80665]
+        parts += [np.asarray(gyro, dtype=float) / 0.5, np.asarray(accel, dtype=float) / G0]
     parts.append(np.broadcast_to(np.eye(U), (T, U, U)))
     return np.concatenate(parts, axis=-1).astype(np.float32)
 
@@ -203,17 +206,64 @@ class MotionModel:
         return d
 
 
-def load_motion(directory=None, sensors: str = "all", target: str = "motion", shapes: str = "true") -> MotionModel:
+class MotionEnsemble:
+    """Several :class:`MotionModel` of one architecture and inputs, trained at different seeds.
+
+    ``predict`` returns the average of the members' means (seeds of one recipe move a crawl's
+    drift by several points; their average is steadier) and the members' root-mean-square sigma.
+    The members' disagreement is not added to the sigma: with it (a deep ensemble's mixture
+    sigma) the 34 development crawls' median drift rose (6.29 -> 6.38 %, mean 8.80 % either way;
+    ``docs/mapping.md``, "An ensemble of pad models").
+    """
+
+    def __init__(self, members: list):
+        if not members:
+            raise ValueError("an ensemble needs at least one member")
+        if any(m.config != members[0].config for m in members):
+            raise ValueError("ensemble members must share one MotionConfig")
+        self.members = list(members)
+        self.config = members[0].config
+
+    def predict_members(self, readings, valves, idx, gyro=None, accel=None) -> tuple[np.ndarray, np.ndarray]:
+        """Every member's prediction: mean, sigma ``(M, K - 1, U, 6) float`` (arguments as :meth:`MotionModel.predict`)."""
+        out = [m.predict(readings, valves, idx, gyro, accel) for m in self.members]
+        return np.stack([o[0] for o in out]), np.stack([o[1] for o in out])
+
+    def predict(self, readings, valves, idx, gyro=None, accel=None) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and sigma, ``(K - 1, U, 6) float`` each (arguments as :meth:`MotionModel.predict`)."""
+        mu, sig = self.predict_members(readings, valves, idx, gyro, accel)
+        return mu.mean(axis=0), np.sqrt((sig ** 2).mean(axis=0))
+
+
+MEMBERS = "members"
+"""Sub-folder of a motion model folder holding more ensemble members (one folder each)."""
+
+
+def load_motion(directory=None, sensors: str = "all", target: str = "motion",
+                shapes: str = "true") -> "MotionModel | MotionEnsemble":
     """Load a motion model folder (default: the shipped one for ``target``, ``sensors`` and ``shapes``).
 
-    Safetensors (no pickle), checked against the sha256 in ``config.json``; ``ValueError`` with
-    one line naming the file if it is unusable, ``FileNotFoundError`` if it is missing.
+    A folder with a ``members/`` sub-folder is an ensemble: its own model and every model folder
+    in ``members/`` (sorted by name) load as one :class:`MotionEnsemble`.  Safetensors (no
+    pickle), each checked against the sha256 in its ``config.json``; ``ValueError`` with one line
+    naming the file if one is unusable, ``FileNotFoundError`` if one is missing.
     """
+    d = Path(directory) if directory is not None else MODEL_ROOT / model_name(target, sensors, shapes)
+    own = _load_one(d)
+    if not (d / MEMBERS).is_dir():
+        return own
+    members = [_load_one(m) for m in sorted((d / MEMBERS).iterdir()) if m.is_dir()]
+    try:
+        return MotionEnsemble([own] + members)
+    except ValueError as exc:
+        raise ValueError(f"{d / MEMBERS}: {exc}") from None
+
+
+def _load_one(d: Path) -> MotionModel:
     from safetensors.torch import load as st_load
 
     from simdata.io import read_json, read_verified
 
-    d = Path(directory) if directory is not None else MODEL_ROOT / model_name(target, sensors, shapes)
     cfg_path, w_path = d / "config.json", d / "model.safetensors"
     if not cfg_path.is_file() or not w_path.is_file():
         raise FileNotFoundError(f"{d}: not a motion model folder (needs config.json and model.safetensors)")
@@ -238,7 +288,8 @@ def predict_pads(readings, valves, idx, gyro=None, accel=None, sensors: str = "a
                  models: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The shipped pad model's prediction for pad fits made from ``shapes`` (``true`` or ``recognised``).
 
-    True shapes: the ``pad_{sensors}`` model's mean and sigma.  Recognised shapes: the same
+    True shapes: the ``pad_{sensors}`` model's mean and sigma (for an ensemble folder, e.g. the
+    shipped ``pad_all``, its members' average, :class:`MotionEnsemble`).  Recognised shapes: the same
     mean, with the sigma of ``pad_{sensors}_recognised``, a model trained on the shipped
     recogniser's pad fits (``mapping motion-train --shapes recognised``).  Its sigma knows
     when a recognised fit is unreliable; its own mean is not used (with the MLP shipped before, on

@@ -45,13 +45,13 @@ import math
 import numpy as np
 
 from simdata import frames
+from simdata.sensors import DEG, ImuModel
 from simdata.t6 import BOTTOM, IMU_STRUT, STRUT_NAMES, STRUTS, TOP, WAIST
 
 from .odometry import OdometryResult, local_chain
 
 logger = logging.getLogger(__name__)
 
-DEG = math.pi / 180.0
 _TOP = np.asarray(TOP, dtype=np.int64)
 _BOTTOM = np.asarray(BOTTOM, dtype=np.int64)
 WAIST_NODES = np.asarray(WAIST, dtype=np.int64)
@@ -671,10 +671,9 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
         ua = accel / np.maximum(np.linalg.norm(accel, axis=-1, keepdims=True), 1e-9)  # up, sensor frame
         yaw_rate = np.sum(ua * gyro, axis=-1)  # (T, U): gyro rate about world up
         strut = _imu_strut_axis(S)  # (K, U, 3) in the unit frame
-        bias_sigma = cfg.gyro_bias_sigma if cfg.gyro_bias_sigma is not None else (
-            imu_model.gyro_bias if imu_model is not None else 0.2 * DEG)
-        bias_walk = cfg.gyro_bias_walk if cfg.gyro_bias_walk is not None else (
-            imu_model.gyro_bias_walk if imu_model is not None else 0.002 * DEG)
+        im = imu_model if imu_model is not None else ImuModel()  # an episode without IMU figures: the default part
+        bias_sigma = cfg.gyro_bias_sigma if cfg.gyro_bias_sigma is not None else im.gyro_bias
+        bias_walk = cfg.gyro_bias_walk if cfg.gyro_bias_walk is not None else im.gyro_bias_walk
         grav = robust(gtsam.noiseModel.Isotropic.Sigma(1, cfg.gravity_sigma))
         yaw_model = robust(gtsam.noiseModel.Isotropic.Sigma(1, cfg.gyro_sigma))
         spin_prior = gtsam.noiseModel.Isotropic.Sigma(1, cfg.spin_sigma)
@@ -848,17 +847,14 @@ class _ImuChain:
         self.mount_R = frames.imu_axes(S[:, :, a], S[:, :, b], np.zeros(3), np.array([0.0, 0.0, 1.0]))
         self.mount_t = 0.5 * (S[:, :, a] + S[:, :, b])
         p = gtsam.PreintegrationParams.MakeSharedU(GRAVITY)
-        im = imu_model
-        g_nd = max(im.gyro_noise_density if im is not None else 0.007 * DEG, 1e-5)
-        a_nd = max(im.accel_noise_density if im is not None else 160e-6 * GRAVITY, 1e-4)
+        im = imu_model if imu_model is not None else ImuModel()  # an episode without IMU figures: the default part
+        g_nd = max(im.gyro_noise_density, 1e-5)
+        a_nd = max(im.accel_noise_density, 1e-4)
         p.setGyroscopeCovariance(np.eye(3) * (cfg.imu_noise_scale * g_nd) ** 2)
         p.setAccelerometerCovariance(np.eye(3) * (cfg.imu_noise_scale * a_nd) ** 2)
         p.setIntegrationCovariance(np.eye(3) * cfg.imu_integration_sigma ** 2)
         self.params = p
-        a_bias = im.accel_bias if im is not None else 0.01 * GRAVITY
-        g_bias = im.gyro_bias if im is not None else 0.2 * DEG
-        a_walk = im.accel_bias_walk if im is not None else 0.05e-3 * GRAVITY
-        g_walk = im.gyro_bias_walk if im is not None else 0.002 * DEG
+        a_bias, g_bias, a_walk, g_walk = im.accel_bias, im.gyro_bias, im.accel_bias_walk, im.gyro_bias_walk
         sq = math.sqrt(cfg.bias_segment_s)
         self.bias_prior = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, max(a_bias, 1e-6)), np.full(3, max(g_bias, 1e-7))])
         self.bias_walk = gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, max(a_walk * sq, 1e-6)),
@@ -1055,8 +1051,8 @@ class _SegmentedISAM2:
             if not failed and k in self.keys:
                 try:
                     cov = self.isam.marginalCovariance(k)
-                except (RuntimeError, IndexError):
-                    pass
+                except (RuntimeError, IndexError):  # not (yet) in iSAM2's tree: re-entered with its default prior
+                    logger.debug("no marginal covariance for key %s; its default prior is used", k)
             self._reenter(g, v, k, cov)
         for k in good.keys():
             self.frozen[k] = self._get(good, k)

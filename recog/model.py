@@ -253,7 +253,7 @@ class Normalizer:
         shapes around the rest shape (std 5 mm)."""
         rest = frames.rest_shape(strut_length)
         return cls(
-            reading_mean=np.full(N_READINGS, strut_length * math.sqrt(6.0) / 4.0),
+            reading_mean=np.full(N_READINGS, dataclasses.replace(GEOMETRY, strut_length=strut_length).rest_thread_length),
             reading_std=np.full(N_READINGS, 0.01),
             valve_mean=np.full(N_VALVES, 0.5), valve_std=np.full(N_VALVES, 0.5),
             shape_mean=rest, shape_std=np.full((N_NODES, 3), 0.005),

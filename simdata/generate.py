@@ -364,6 +364,8 @@ def generate_dataset(root, config: GenerateConfig, workers: int = 1, backend: st
                 pool.shutdown(wait=True, cancel_futures=True)
                 raise
         if errors:
+            for exc in errors[1:]:  # the first is raised; the others would be lost
+                log.error("another worker failed too: %s", exc)
             raise errors[0]
     log.info("generated %d episodes in %.1f s", len(todo), time.perf_counter() - t0)
     return dataset.load_info(root)

@@ -217,7 +217,10 @@ SENSOR_LEVELS: dict[str, SensorModel] = {
 
 
 DEG = math.pi / 180.0
+"""One degree, rad."""
 G0 = 9.80665
+"""Standard gravity, m/s^2: the unit ``g`` of IMU datasheets (mg, +-16 g).  Not the simulated
+world's gravity, ``simdata.robot.GRAVITY`` (MuJoCo's default 9.81)."""
 
 
 @dataclasses.dataclass(frozen=True)

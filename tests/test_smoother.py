@@ -313,13 +313,18 @@ def test_learned_models_run_in_the_streaming_smoother_on_a_real_crawl(crawl):
         SM.smooth(shapes, p, R[0], t[0], 50.0, motion=(motion[0][:-1], motion[1][:-1]))
 
 
-def test_learned_models_load_safely(tmp_path):
-    rng = np.random.default_rng(0)
-    T, U = 120, 5
+def _random_signals(seed, T=120, U=5):
+    """Readings, valves, gyro, accel of a random 50 Hz crawl and its keyframes (inputs of the learned models)."""
+    rng = np.random.default_rng(seed)
     readings = 0.05 + 0.01 * rng.random((T, U, 24))
     valves = (rng.random((T, U, 2)) > 0.5).astype(float)
     gyro, accel = 0.01 * rng.standard_normal((T, U, 3)), np.tile([0.0, 0.0, 9.81], (T, U, 1))
-    idx = SM.keyframes(T, 50.0)
+    return readings, valves, gyro, accel, SM.keyframes(T, 50.0)
+
+
+def test_learned_models_load_safely(tmp_path):
+    U = 5
+    readings, valves, gyro, accel, idx = _random_signals(0)
     for target in ("pad", "motion"):
         for sensors in ("all", "touch"):
             m = MO.load_motion(sensors=sensors, target=target)
@@ -352,6 +357,37 @@ def test_learned_models_load_safely(tmp_path):
         assert not np.allclose(sig, true_sig)
     with pytest.raises(ValueError, match="shapes must be"):
         MO.predict_pads(readings, valves, idx, shapes="estimated")
+
+
+def test_pad_model_ensemble_averages_its_members(tmp_path):
+    """The shipped ``pad_all`` is an ensemble folder: mean of the members' means, rms of their sigmas."""
+    import shutil
+
+    U = 5
+    readings, valves, gyro, accel, idx = _random_signals(2)
+    ens = MO.load_motion(sensors="all", target="pad")
+    assert isinstance(ens, MO.MotionEnsemble) and len(ens.members) == 3
+    mus, sigs = ens.predict_members(readings, valves, idx, gyro, accel)
+    assert mus.shape == sigs.shape == (3, len(idx) - 1, U, 6)
+    assert not np.allclose(mus[0], mus[1])  # members of different training seeds
+    mu, sig = ens.predict(readings, valves, idx, gyro, accel)
+    np.testing.assert_allclose(mu, mus.mean(axis=0))
+    np.testing.assert_allclose(sig, np.sqrt((sigs ** 2).mean(axis=0)))
+    np.testing.assert_array_equal(MO.predict_pads(readings, valves, idx, gyro, accel)[0], mu)
+    # a tampered member is refused with one line naming its file
+    d = tmp_path / "pad_all"
+    shutil.copytree(MO.MODEL_ROOT / "pad_all", d)
+    w = d / MO.MEMBERS / "seed2" / "model.safetensors"
+    blob = bytearray(w.read_bytes())
+    blob[-1] ^= 0xFF
+    w.write_bytes(bytes(blob))
+    with pytest.raises(ValueError, match=r"seed2/model\.safetensors: checksum mismatch"):
+        MO.load_motion(d)
+    # a member of another architecture or input set is refused
+    shutil.rmtree(d / MO.MEMBERS / "seed2")
+    MO.load_motion(sensors="touch", target="pad").save(d / MO.MEMBERS / "touch")
+    with pytest.raises(ValueError, match="members: ensemble members must share one MotionConfig"):
+        MO.load_motion(d)
 
 
 def test_neighbour_readings_feed_the_motion_model(tmp_path):

@@ -328,8 +328,9 @@ def quick_mlp(data, out: pathlib.Path, progress: bool) -> pathlib.Path:
         if (run / "summary.json").is_file():
             log.info("reusing the quick MLP baseline in %s", run)
             return run / "model"
-    except ModelError:
-        pass
+    except ModelError as exc:  # no cached baseline yet, or an unreadable one: retrain it
+        if run.exists():
+            log.warning("retraining the quick MLP baseline in %s: %s", run, exc)
     if run.exists():
         import shutil
 
