@@ -19,6 +19,7 @@ import numpy as np
 
 from simdata.robot import GRAVITY
 from simdata.sensors import SensorModel
+from simdata.t6 import N_THREADS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,7 +137,7 @@ def score(p: np.ndarray, truth: np.ndarray, rate: float, threshold: float = 0.5)
 
 # --------------------------------------------------------------------------- the learned detector
 
-N_FEATURES = 52
+N_FEATURES = 4 + 2 * N_THREADS
 """Per unit and frame: valves (2), time since the grip command (1), settle speed (1), readings (24),
 reading slopes (24)."""
 IMU_FEATURES = 8

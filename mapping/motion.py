@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from simdata.params import GEOMETRY
+from simdata.t6 import N_THREADS
 from simdata.sensors import G0
 
 logger = logging.getLogger(__name__)
@@ -76,7 +77,7 @@ class MotionConfig:
 
     @property
     def n_features(self) -> int:
-        return 24 + 6 + (48 if self.neighbours else 0) + (6 if self.sensors == "all" else 0) + self.n_units
+        return N_THREADS + 6 + (2 * N_THREADS if self.neighbours else 0) + (6 if self.sensors == "all" else 0) + self.n_units
 
     @property
     def n_inputs(self) -> int:
@@ -94,9 +95,9 @@ def frame_features(readings: np.ndarray, valves: np.ndarray, gyro=None, accel=No
     nb[:, :-1, 2:] = v[:, 1:]
     parts = [r, v, nb]
     if neighbours:
-        nr = np.zeros((T, U, 48))
-        nr[:, 1:, :24] = r[:, :-1]
-        nr[:, :-1, 24:] = r[:, 1:]
+        nr = np.zeros((T, U, 2 * N_THREADS))
+        nr[:, 1:, :N_THREADS] = r[:, :-1]
+        nr[:, :-1, N_THREADS:] = r[:, 1:]
         parts.append(nr)
     if gyro is not None:
         parts += [np.asarray(gyro, dtype=float) / 0.5, np.asarray(accel, dtype=float) / G0]
@@ -446,8 +447,9 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
                          f"(train {len(xtr)}, val {len(xva)}){': the detector never fires' if target == 'pad' else ''}")
     mean, std = xtr.mean(0), xtr.std(0).clamp_min(1e-3)
     g = torch.Generator().manual_seed(seed)
-    torch.manual_seed(seed)
-    model = MotionModel(config, mean=mean, std=std)
+    with torch.random.fork_rng(devices=[]):  # the weight init draws from torch's global stream: seed it, keep the caller's
+        torch.manual_seed(seed)
+        model = MotionModel(config, mean=mean, std=std)
     net = model.net
     net.train()
     opt = torch.optim.AdamW(net.parameters(), lr=2e-3, weight_decay=1e-4)
