@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from simdata.params import GEOMETRY
-from simdata.t6 import N_THREADS
 from simdata.sensors import G0
+from simdata.t6 import N_THREADS
 
 logger = logging.getLogger(__name__)
 
