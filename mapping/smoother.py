@@ -578,7 +578,8 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
     gyro, accel : (T, U, 3) float, optional
         IMU readings in each unit's sensor frame (rad/s, m/s^2): both or neither.
     imu_model : simdata.sensors.ImuModel, optional
-        Gives the default bias prior and walk.
+        The IMU's error figures (noise, bias prior and walk); default ``ImuModel()``, the
+        simulator's default part (an episode recorded without them).
     motion : tuple of (K - 1, U, 6) float, optional
         Learned per-unit motion between consecutive keyframes (:func:`keyframes`) in the earlier
         keyframe's unit frame, GTSAM Pose3 tangent (rotation vector, translation), and its sigma.
@@ -609,6 +610,7 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
         raise ValueError(f"contact must be {(T, U)}, got {contact.shape}")
     if (gyro is None) != (accel is None):
         raise ValueError("pass both gyro and accel, or neither")
+    imu_model = ImuModel() if imu_model is None else imu_model
     if not np.all(np.isfinite(shapes)):
         raise ValueError("shapes contain NaN or inf")
     idx = keyframes(T, rate, cfg.keyframe_rate)
@@ -671,9 +673,8 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
         ua = accel / np.maximum(np.linalg.norm(accel, axis=-1, keepdims=True), 1e-9)  # up, sensor frame
         yaw_rate = np.sum(ua * gyro, axis=-1)  # (T, U): gyro rate about world up
         strut = _imu_strut_axis(S)  # (K, U, 3) in the unit frame
-        im = imu_model if imu_model is not None else ImuModel()  # an episode without IMU figures: the default part
-        bias_sigma = cfg.gyro_bias_sigma if cfg.gyro_bias_sigma is not None else im.gyro_bias
-        bias_walk = cfg.gyro_bias_walk if cfg.gyro_bias_walk is not None else im.gyro_bias_walk
+        bias_sigma = cfg.gyro_bias_sigma if cfg.gyro_bias_sigma is not None else imu_model.gyro_bias
+        bias_walk = cfg.gyro_bias_walk if cfg.gyro_bias_walk is not None else imu_model.gyro_bias_walk
         grav = robust(gtsam.noiseModel.Isotropic.Sigma(1, cfg.gravity_sigma))
         yaw_model = robust(gtsam.noiseModel.Isotropic.Sigma(1, cfg.gyro_sigma))
         spin_prior = gtsam.noiseModel.Isotropic.Sigma(1, cfg.spin_sigma)
@@ -847,7 +848,7 @@ class _ImuChain:
         self.mount_R = frames.imu_axes(S[:, :, a], S[:, :, b], np.zeros(3), np.array([0.0, 0.0, 1.0]))
         self.mount_t = 0.5 * (S[:, :, a] + S[:, :, b])
         p = gtsam.PreintegrationParams.MakeSharedU(GRAVITY)
-        im = imu_model if imu_model is not None else ImuModel()  # an episode without IMU figures: the default part
+        im = imu_model
         g_nd = max(im.gyro_noise_density, 1e-5)
         a_nd = max(im.accel_noise_density, 1e-4)
         p.setGyroscopeCovariance(np.eye(3) * (cfg.imu_noise_scale * g_nd) ** 2)
