@@ -223,6 +223,12 @@ class SmootherConfig:
     6.9-7.4 % drift either way."""
     update_every_s: float = 1.0
     """iSAM2 update period (streaming), s of data."""
+    shape_gain: float = 1.0
+    """Gain on the shapes' fast changes (:func:`deattenuate`); 1 (off) by default.  For the recogniser's
+    shapes the measured attenuation gives ``RECOGNISED_SHAPE_GAIN``, which lowered the development
+    crawls' drift and failed held out, so nothing passes it by default (``docs/mapping.md``)."""
+    shape_gain_tau_s: float = 10.0
+    """Time constant of the moving average that :func:`deattenuate` keeps as it is, s."""
     segment_s: float = 30.0
     """Length of one iSAM2 segment (:class:`_SegmentedISAM2`), s of data: bounds the conditioning
     and the cost per update.  On the development crawls (seed-100 cave / pipe, 150 s, true shapes,
@@ -249,11 +255,55 @@ class SmootherConfig:
                      "map_radius", "bias_segment_s", "huber_k", "update_every_s", "segment_s", "recognizer_sigma_scale",
                      "imu_noise_scale", "imu_integration_sigma", "imu_link_sigma", "imu_link_rot_sigma",
                      "imu_chain_interval_s",
-                     "imu_link_spin_sigma", "imu_velocity_sigma"):
+                     "imu_link_spin_sigma", "imu_velocity_sigma", "shape_gain", "shape_gain_tau_s"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"SmootherConfig.{name} must be > 0")
         if self.imu_free_sigma is not None and self.imu_free_sigma <= 0:
             raise ValueError("SmootherConfig.imu_free_sigma must be > 0 or None")
+
+
+RECOGNISED_SHAPE_GAIN = 1.063
+"""The gain :func:`deattenuate` applies to the recognised shapes' fast changes for odometry.
+
+A recogniser trained for the lowest error per frame shrinks its output toward what it saw most, so
+its shapes change less than the true ones (unbiased per frame, biased in what odometry integrates:
+the strides).  On 20 training crawls of ``REC11`` (250 s six-pad caves and pipes; not recogniser
+training data, never scored) the shipped MLP's 0.1 s node changes regress on the true ones with a
+pooled slope of 0.941 (axial length 0.975): ``bench/shape_gain.py REC11 --episodes 20``; the gain
+is its inverse.  Measured, not tuned.  As ``SmootherConfig.shape_gain`` for recognised shapes it took
+the development crawls' mean / median drift from 8.80 / 6.17 to 8.59 / 5.09 % but the 19 held-out runs
+from 10.88 / 7.12 to 10.95 / 10.32 % (F@10 median 0.865 -> 0.817), so it is not the default: an option
+for studying the attenuation (``docs/mapping.md``, "The recogniser's attenuation")."""
+
+
+def deattenuate(shapes: np.ndarray, rate: float, gain: float, tau_s: float) -> np.ndarray:
+    """Shapes whose changes faster than ``tau_s`` are scaled by ``gain``: ``m + gain (shapes - m)``.
+
+    ``m`` is a causal exponential moving average of ``shapes`` (time constant ``tau_s``, starting
+    at the first frame), so a slow or static deformation keeps its size and the streaming smoother
+    can apply it frame by frame.
+
+    Parameters
+    ----------
+    shapes : (T, U, 12, 3) float
+        Unit shapes, m.
+    rate : float
+        Frame rate, Hz.
+    gain, tau_s : float
+        Gain (> 0; 1 returns ``shapes`` unchanged) and time constant, s (> 0).
+
+    Returns
+    -------
+    (T, U, 12, 3) float
+    """
+    from scipy.signal import lfilter
+
+    shapes = np.asarray(shapes, dtype=float)
+    if gain == 1.0 or len(shapes) == 0:
+        return shapes
+    a = min(1.0, 1.0 / (tau_s * rate))
+    m = lfilter([a], [1.0, a - 1.0], shapes, axis=0, zi=(1.0 - a) * shapes[:1])[0]
+    return m + gain * (shapes - m)
 
 
 def point_fit_information(points: np.ndarray, sigma: np.ndarray) -> np.ndarray:
@@ -613,6 +663,8 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
     imu_model = ImuModel() if imu_model is None else imu_model
     if not np.all(np.isfinite(shapes)):
         raise ValueError("shapes contain NaN or inf")
+    shapes_in = shapes  # the second pass starts again from the caller's shapes
+    shapes = deattenuate(shapes, rate, cfg.shape_gain, cfg.shape_gain_tau_s)
     idx = keyframes(T, rate, cfg.keyframe_rate)
     K = len(idx)
     if motion is not None:
@@ -797,7 +849,7 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
     if cfg.map_factors and _map is None:
         links = associate(S, contact[idx], Rk, tk, idx, rate, cfg)
         logger.debug("smoother: %d map factors, second pass", len(links))
-        return smooth(shapes, contact, R0, t0, rate, gyro=gyro, accel=accel, imu_model=imu_model, motion=motion,
+        return smooth(shapes_in, contact, R0, t0, rate, gyro=gyro, accel=accel, imu_model=imu_model, motion=motion,
                       pads=pads, node_sigma=node_sigma, config=cfg, progress=progress, _map=links)
     R, t = _interpolate(shapes, idx, Rk, tk, contact)
     logger.debug("smoother: %d keyframes, %d pad factors, imu %s, learned motion %s", K, n_pads, use_imu,

@@ -78,7 +78,7 @@ def _exact_config(**kw):
 
 @pytest.mark.parametrize("bad", [{"map_sigma": -1.0}, {"segment_s": float("nan")}, {"map_factors": 1},
                                  {"imu_chain": "yes"}, {"kernel": "l2"}, {"imu_free_sigma": 0.0}, {"map_kernel": "tukey"},
-                                 {"map_self_regrip": "no"}])
+                                 {"map_self_regrip": "no"}, {"shape_gain": 0.0}])
 def test_smoother_config_refuses_a_bad_value_in_one_line(bad):
     (name,) = bad
     with pytest.raises(ValueError, match=f"SmootherConfig.{name} must be"):
@@ -95,6 +95,35 @@ def test_smoother_is_exact_on_a_synthetic_kinematic_crawl():
     # with no anchors at all the same graph only has its weak prior: it cannot follow the crawl
     lost = SM.smooth(shapes, np.zeros_like(contact), R[0], t[0], 50.0)
     assert np.abs(lost.nodes - truth).max() > 1e-3
+
+
+def test_deattenuate_scales_fast_changes_and_keeps_slow_ones():
+    rate, gain, tau = 50.0, 1.1, 2.0
+    rest = frames.rest_shape()
+    still = np.broadcast_to(rest, (100, 5, 12, 3)).copy()
+    assert SM.deattenuate(still, rate, 1.0, tau) is still or np.array_equal(SM.deattenuate(still, rate, 1.0, tau), still)
+    assert np.abs(SM.deattenuate(still, rate, gain, tau) - still).max() < 1e-12  # a static shape keeps its size
+    step = still.copy()
+    step[50:, :, :, 2] *= 1.1  # every unit lengthens 10 % at once, then holds
+    out = SM.deattenuate(step, rate, gain, tau)
+    d_true = step[50] - step[49]
+    d_out = out[50] - out[49]
+    # the fast change is amplified by the gain (up to the moving average's own step, 1 / (tau rate))
+    assert np.allclose(d_out, d_true * (gain + (1 - gain) / (tau * rate)), atol=1e-12)
+    # and long after it (10 tau) the held shape is back to its true size
+    late = SM.deattenuate(np.concatenate([step, np.repeat(step[-1:], 1000, axis=0)]), rate, gain, tau)
+    assert np.abs(late[-1] - step[-1]).max() < 1e-5
+
+
+def test_smoother_applies_the_shape_gain_once():
+    # the second (map-factor) pass starts from the caller's shapes: the gain must not compound
+    shapes, R, t, anchors, contact = synthetic_crawl(T=200)
+    gained = SM.smooth(shapes, contact, R[0], t[0], 50.0,
+                       config=_exact_config(map_factors=True, shape_gain=1.2, shape_gain_tau_s=1.0))
+    pre = SM.deattenuate(shapes, 50.0, 1.2, 1.0)
+    plain = SM.smooth(pre, contact, R[0], t[0], 50.0, config=_exact_config(map_factors=True))
+    assert np.abs(gained.nodes - plain.nodes).max() < 1e-9
+    assert np.abs(pre - shapes).max() > 1e-4  # the gain did change the shapes
 
 
 @pytest.mark.parametrize("segment_s", [2.0, 1.0])
