@@ -47,7 +47,8 @@ def main(argv=None) -> dict:
         for k in keys:
             if k in block:
                 s = block[k]
-                print(f"{w:8s} {k:64s} median {s['median']:8.3f}  mean {s['mean']:8.3f} +- {s['sd']:.3f}  worst {s['worst']:.3f}")
+                lo, hi = s["median_ci95"]
+                print(f"{w:8s} {k:64s} median {s['median']:8.3f} [{lo:.3f}, {hi:.3f}]  mean {s['mean']:8.3f} +- {s['sd']:.3f}  worst {s['worst']:.3f}")
     return doc
 
 

@@ -70,11 +70,31 @@ def _flatten(d: dict, prefix: str = "") -> dict[str, float]:
     return out
 
 
+MEDIAN_CI_RESAMPLES = 2000
+"""Bootstrap resamples of :func:`summarise`'s interval of the median (fixed seed: same runs, same interval)."""
+
+
+def median_interval(values, level: float = 0.95, resamples: int = MEDIAN_CI_RESAMPLES, seed: int = 0) -> list[float]:
+    """Percentile-bootstrap interval of the median of ``values`` (runs resampled with replacement).
+
+    With a handful of runs per benchmark the median moves by points when a few runs near it
+    change, so every summary carries this interval; ``seed`` fixes the resampling.
+    """
+    a = np.asarray(values, dtype=float)
+    if len(a) < 2:
+        return [float(a[0]), float(a[0])] if len(a) else [math.nan, math.nan]
+    rng = np.random.default_rng(seed)
+    med = np.median(a[rng.integers(0, len(a), size=(resamples, len(a)))], axis=1)
+    lo, hi = np.quantile(med, [(1 - level) / 2, (1 + level) / 2])
+    return [float(lo), float(hi)]
+
+
 def summarise(values: list[float], higher_is_better: bool) -> dict:
-    """mean, sd (ddof 1; 0 for one value), median, worst and n of a list of numbers."""
+    """mean, sd (ddof 1; 0 for one value), median with its 95 % bootstrap interval, worst and n."""
     a = np.asarray(values, dtype=float)
     return {"mean": float(a.mean()), "sd": float(a.std(ddof=1)) if len(a) > 1 else 0.0,
-            "median": float(np.median(a)), "worst": float(a.min() if higher_is_better else a.max()), "n": int(len(a))}
+            "median": float(np.median(a)), "median_ci95": median_interval(a),
+            "worst": float(a.min() if higher_is_better else a.max()), "n": int(len(a))}
 
 
 def aggregate(runs: list[dict]) -> dict:
@@ -216,7 +236,7 @@ def write_benchmark_report(path, doc: dict) -> Path:
              "th,td{border:1px solid #ccc;padding:3px 7px;text-align:right}th{background:#f3f3f3}td:first-child{text-align:left}",
              "</style></head><body><h1>Mapping benchmark</h1>",
              f"<p>worlds {esc(', '.join(doc['config']['worlds']))}; seeds {esc(', '.join(map(str, doc['config']['seeds'])))}; "
-             f"mode {esc(str(doc['config']['mode']))}. Cells: mean &plusmn; sd (median; worst).</p>"]
+             f"mode {esc(str(doc['config']['mode']))}. Cells: mean &plusmn; sd (median [95 % bootstrap interval]; worst).</p>"]
     blocks = {**{f"world {w}": b for w, b in doc["worlds"].items()}, "overall": doc["overall"]}
     keys = list(dict.fromkeys(k for b in blocks.values() for k in b))
     parts.append("<table><tr><th>metric</th>" + "".join(f"<th>{esc(n)}</th>" for n in blocks) + "</tr>")
@@ -224,8 +244,9 @@ def write_benchmark_report(path, doc: dict) -> Path:
         cells = []
         for b in blocks.values():
             s = b.get(k)
+            ci = "" if s is None or "median_ci95" not in s else " [%.4g, %.4g]" % tuple(s["median_ci95"])
             cells.append("<td></td>" if s is None else
-                         f"<td>{s['mean']:.4g} &plusmn; {s['sd']:.2g} ({s['median']:.4g}; {s['worst']:.4g})</td>")
+                         f"<td>{s['mean']:.4g} &plusmn; {s['sd']:.2g} ({s['median']:.4g}{ci}; {s['worst']:.4g})</td>")
         parts.append(f"<tr><td>{esc(k)}</td>{''.join(cells)}</tr>")
     parts.append("</table><h2>Runs</h2><ul>")
     for r in doc["runs"]:

@@ -126,7 +126,8 @@ def test_tiny_benchmark_aggregates_and_resumes(tmp_path, tiny_model):
     assert mapping_main(args) == 0
     doc = json.loads((tmp_path / "b" / "benchmark.json").read_text())
     f = doc["overall"]["fscore/10"]
-    assert f["n"] == 2 and set(f) == {"mean", "sd", "median", "worst", "n"}
+    assert f["n"] == 2 and set(f) == {"mean", "sd", "median", "median_ci95", "worst", "n"}
+    assert f["median_ci95"][0] <= f["median"] <= f["median_ci95"][1]
     assert doc["worlds"]["pipe"]["drift_pct"]["worst"] >= doc["worlds"]["pipe"]["drift_pct"]["median"]
     assert any(k.startswith("attribution/") for k in doc["overall"])
     for row in ("smoother", "smoother_imu", "smoother_imu_gyro", "smoother_imu_motion", "smoother_imu_map",
@@ -142,6 +143,19 @@ def test_tiny_benchmark_aggregates_and_resumes(tmp_path, tiny_model):
     assert (tmp_path / "b" / "runs" / "pipe-0" / "metrics.json").stat().st_mtime_ns == kept
     assert (tmp_path / "b" / "benchmark.json").read_bytes() == first
     assert (tmp_path / "b" / "report.html").stat().st_size > 1000
+
+
+def test_median_interval_is_seeded_and_covers_the_median():
+    from mapping.benchmark import median_interval, summarise
+
+    rng = np.random.default_rng(3)
+    drift = rng.lognormal(2.0, 0.6, size=19)  # nineteen runs, as the held-out benchmark has
+    lo, hi = median_interval(drift)
+    assert lo < np.median(drift) < hi and median_interval(drift) == [lo, hi]  # same runs, same interval
+    assert hi - lo > 0.1 * np.median(drift)  # nineteen runs do not pin a median down
+    wide = median_interval(drift[:5])
+    assert wide[1] - wide[0] > hi - lo  # fewer runs, wider interval
+    assert median_interval([4.0]) == [4.0, 4.0] and summarise([4.0], False)["median_ci95"] == [4.0, 4.0]
 
 
 def test_benchmark_skips_a_world_without_a_safe_start(tmp_path, tiny_model, monkeypatch, capsys):
