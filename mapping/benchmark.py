@@ -89,6 +89,38 @@ def median_interval(values, level: float = 0.95, resamples: int = MEDIAN_CI_RESA
     return [float(lo), float(hi)]
 
 
+def paired_difference(before, after, level: float = 0.95, resamples: int = MEDIAN_CI_RESAMPLES,
+                      seed: int = 0) -> dict:
+    """How ``after`` differs from ``before`` run by run (two variants on the same runs).
+
+    Parameters
+    ----------
+    before, after : (n,) float
+        One metric per run, in the same run order.
+
+    Returns
+    -------
+    dict
+        ``n``; ``median_before``/``median_after`` and ``median_change`` (after minus before) with
+        ``median_change_ci95`` (both medians from the same bootstrap resample of the runs);
+        ``mean_change`` with ``mean_change_ci95``; ``lower``/``higher`` (runs where after is
+        below / above before).
+    """
+    x, y = np.asarray(before, dtype=float), np.asarray(after, dtype=float)
+    if x.shape != y.shape or x.ndim != 1 or len(x) == 0:
+        raise ValueError(f"before and after must be two equal, non-empty lists, got {x.shape} and {y.shape}")
+    rng = np.random.default_rng(seed)
+    pick = rng.integers(0, len(x), size=(resamples, len(x)))
+    dmed = np.median(y[pick], axis=1) - np.median(x[pick], axis=1)
+    dmean = (y[pick] - x[pick]).mean(axis=1)
+    q = [(1 - level) / 2, (1 + level) / 2]
+    return {"n": int(len(x)), "median_before": float(np.median(x)), "median_after": float(np.median(y)),
+            "median_change": float(np.median(y) - np.median(x)),
+            "median_change_ci95": [float(v) for v in np.quantile(dmed, q)],
+            "mean_change": float((y - x).mean()), "mean_change_ci95": [float(v) for v in np.quantile(dmean, q)],
+            "lower": int((y < x).sum()), "higher": int((y > x).sum())}
+
+
 def summarise(values: list[float], higher_is_better: bool) -> dict:
     """mean, sd (ddof 1; 0 for one value), median with its 95 % bootstrap interval, worst and n."""
     a = np.asarray(values, dtype=float)

@@ -158,6 +158,24 @@ def test_median_interval_is_seeded_and_covers_the_median():
     assert median_interval([4.0]) == [4.0, 4.0] and summarise([4.0], False)["median_ci95"] == [4.0, 4.0]
 
 
+def test_paired_difference_resolves_a_shift_and_not_noise():
+    from mapping.benchmark import paired_difference
+
+    rng = np.random.default_rng(4)
+    before = rng.lognormal(2.0, 0.6, size=19)
+    d = paired_difference(before, before - 0.5)  # every run 0.5 lower
+    assert d["lower"] == 19 and d["higher"] == 0
+    assert np.allclose([d["mean_change"], *d["mean_change_ci95"]], -0.5)
+    assert abs(d["median_change"] + 0.5) < 1e-12
+    noisy = paired_difference(before, before + rng.normal(0.0, 2.0, size=19))  # no shift, only noise
+    assert noisy["mean_change_ci95"][0] < 0 < noisy["mean_change_ci95"][1]
+    assert paired_difference(before, before + rng.normal(0, 2, 19)) != noisy  # other data, other result
+    after = before + 1.0
+    assert paired_difference(before, after) == paired_difference(before, after)  # seeded: same runs, same result
+    with pytest.raises(ValueError, match="equal, non-empty"):
+        paired_difference(before, before[:5])
+
+
 def test_benchmark_skips_a_world_without_a_safe_start(tmp_path, tiny_model, monkeypatch, capsys):
     """A world that admits no safe start is listed as skipped; the other runs are still aggregated."""
     from mapping import explore as X
