@@ -6,6 +6,7 @@ median and worst of the headline metrics and of every attribution row (the odome
 valves / settle / settle + IMU, on true and recognised shapes, and the contact-detection scores).
 
     .venv/bin/python bench/odometry_ablation.py BENCH OUT [--grip settle] [--sensors all] [--ablation full|light]
+        [--shape-gain K]   # K: SmootherConfig.shape_gain for the recognised shapes (a study option; default 1, off)
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--sensors", default="all")
     ap.add_argument("--ablation", default="full", choices=("full", "light"),
                     help="attribution rows: full (every odometry variant) or light (mapping explore's)")
+    ap.add_argument("--shape-gain", type=float, default=1.0,
+                    help="gain on the recognised shapes' fast changes (mapping.smoother.deattenuate; default 1: off)")
     a = ap.parse_args(argv)
     rows = []
     for d in sorted((a.bench / "runs").iterdir()):
@@ -36,7 +39,8 @@ def main(argv=None) -> dict:
         if (target / "metrics.json").is_file():
             m = json.loads((target / "metrics.json").read_text())
         else:
-            m = run(d / "episode", target, grip=a.grip, sensors=a.sensors, ablation=a.ablation)[0]
+            m = run(d / "episode", target, grip=a.grip, sensors=a.sensors, ablation=a.ablation,
+                    shape_gain=a.shape_gain)[0]
         rows.append({"world": m["world"], "seed": m["seed"], "metrics": {k: v for k, v in m.items() if k != "timings_s"}})
         print(f"{d.name}: F@10 {m['fscore']['10']:.3f}  drift {m['drift_pct']:.1f} %", flush=True)
     doc = {"bench": str(a.bench), "grip": a.grip, "sensors": a.sensors, "ablation": a.ablation, **aggregate(rows)}

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 from pathlib import Path
 from typing import Callable
@@ -335,10 +336,12 @@ def explore(config: ExploreConfig, out, progress: Callable[[str, float], None] |
 
 def run(data, out, episodes=None, mode: str = "estimated", model: str | None = None,
         progress: Callable[[str, float], None] | None = None, odometry: str = "smoother", grip: str = "learned",
-        sensors: str = "all", ablation: str = "light") -> list[dict]:
+        sensors: str = "all", ablation: str = "light", shape_gain: float = 1.0) -> list[dict]:
     """``mapping run``: map recorded episodes of the dataset ``data`` without simulating.
 
     One episode writes its outputs into ``out``; several write ``out/episode_{k:06d}/`` each.
+    ``shape_gain``: ``SmootherConfig.shape_gain`` for the recognised shapes (1: off, the default;
+    a study option, ``mapping.smoother.RECOGNISED_SHAPE_GAIN``).
     """
     from simdata import dataset
 
@@ -353,6 +356,8 @@ def run(data, out, episodes=None, mode: str = "estimated", model: str | None = N
     _check_choice("grip", grip, GRIPS)
     _check_choice("sensors", sensors, SENSOR_SETS)
     _check_choice("ablation", ablation, ABLATIONS)
+    if not (isinstance(shape_gain, (int, float)) and math.isfinite(shape_gain) and shape_gain > 0):
+        raise ExploreError(f"shape_gain must be a finite number > 0, got {shape_gain!r}")
     ds = dataset.Dataset(data)
     indices = [e["index"] for e in ds.episodes()] if episodes is None else [int(k) for k in episodes]
     for k in indices:
@@ -364,18 +369,20 @@ def run(data, out, episodes=None, mode: str = "estimated", model: str | None = N
 
     write_json_atomic(out / "run_config.json", {"data": str(Path(data).resolve()), "episodes": indices, "mode": mode,
                                                 "model": None if model is None else str(model), "odometry": odometry,
-                                                "grip": grip, "sensors": sensors})
+                                                "grip": grip, "sensors": sensors, "shape_gain": shape_gain})
     results = []
     for k in indices:
         target = out if len(indices) == 1 else out / f"episode_{k:06d}"
         results.append(run_episode(data, k, target, mode=mode, recognizer=recognizer, progress=progress,
-                                   odometry=odometry, grip_source=grip, sensors=sensors, ablation=ablation))
+                                   odometry=odometry, grip_source=grip, sensors=sensors, ablation=ablation,
+                                   shape_gain=shape_gain))
     return results
 
 
 def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=None, timings: dict | None = None,
                 progress: Callable[[str, float], None] | None = None, odometry: str = "smoother",
-                grip_source: str = "learned", sensors: str = "all", ablation: str = "light") -> dict:
+                grip_source: str = "learned", sensors: str = "all", ablation: str = "light",
+                shape_gain: float = 1.0) -> dict:
     """Recognise, dead-reckon, map and score one recorded episode; write every artefact into ``out``."""
     from mapping import contacts as C
     from mapping import evaluate as E
@@ -447,7 +454,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     def smoother_of(shapes, grip_name, imu, gyro=False, motion=False, map_factors=False, node_sigma=None,
                     which="true", chain=True):
         cfg = SM.SmootherConfig(use_gyro=gyro, map_factors=map_factors, pad_reach=EFFECTIVE_PAD_REACH,
-                                imu_chain=chain)
+                                imu_chain=chain, shape_gain=shape_gain if which == "estimated" else 1.0)
         return SM.smooth(shapes, contact[grip_of(grip_name, imu)], rec["R"][0], rec["t"][0], rate, node_sigma=node_sigma,
                          gyro=rec["imu_gyro"] if imu else None, accel=rec["imu_accel"] if imu else None,
                          imu_model=imu_model, pads=predicted("pad", imu, "recognised" if which == "estimated" else "true"),

@@ -226,7 +226,7 @@ class SmootherConfig:
     shape_gain: float = 1.0
     """Gain on the shapes' fast changes (:func:`deattenuate`); 1 (off) by default.  For the recogniser's
     shapes the measured attenuation gives ``RECOGNISED_SHAPE_GAIN``, which lowered the development
-    crawls' drift and failed held out, so nothing passes it by default (``docs/mapping.md``)."""
+    crawls' drift and failed its pre-written criterion held out, so nothing passes it by default (``docs/mapping.md``)."""
     shape_gain_tau_s: float = 10.0
     """Time constant of the moving average that :func:`deattenuate` keeps as it is, s."""
     segment_s: float = 30.0
@@ -263,7 +263,7 @@ class SmootherConfig:
 
 
 RECOGNISED_SHAPE_GAIN = 1.063
-"""The gain :func:`deattenuate` applies to the recognised shapes' fast changes for odometry.
+"""The measured gain that ``SmootherConfig.shape_gain`` can be set to for recognised shapes (not applied by default).
 
 A recogniser trained for the lowest error per frame shrinks its output toward what it saw most, so
 its shapes change less than the true ones (unbiased per frame, biased in what odometry integrates:
