@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import time
 from pathlib import Path
 from typing import Callable
@@ -356,8 +355,12 @@ def run(data, out, episodes=None, mode: str = "estimated", model: str | None = N
     _check_choice("grip", grip, GRIPS)
     _check_choice("sensors", sensors, SENSOR_SETS)
     _check_choice("ablation", ablation, ABLATIONS)
-    if not (isinstance(shape_gain, (int, float)) and math.isfinite(shape_gain) and shape_gain > 0):
-        raise ExploreError(f"shape_gain must be a finite number > 0, got {shape_gain!r}")
+    from mapping import smoother as SM
+
+    try:  # the smoother's own check, before any work
+        SM.SmootherConfig(shape_gain=shape_gain)
+    except ValueError as exc:
+        raise ExploreError(str(exc)) from None
     ds = dataset.Dataset(data)
     indices = [e["index"] for e in ds.episodes()] if episodes is None else [int(k) for k in episodes]
     for k in indices:

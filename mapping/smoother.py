@@ -265,9 +265,8 @@ class SmootherConfig:
 RECOGNISED_SHAPE_GAIN = 1.063
 """The measured gain that ``SmootherConfig.shape_gain`` can be set to for recognised shapes (not applied by default).
 
-A recogniser trained for the lowest error per frame shrinks its output toward what it saw most, so
-its shapes change less than the true ones (unbiased per frame, biased in what odometry integrates:
-the strides).  On 20 training crawls of ``REC11`` (250 s six-pad caves and pipes; not recogniser
+Consistent with a regressor shrinking toward its training mean, the recognised shapes change less
+than the true ones: small per frame, but systematic in what odometry integrates (the strides).  On 20 training crawls of ``REC11`` (250 s six-pad caves and pipes; not recogniser
 training data, never scored) the shipped MLP's 0.1 s node changes regress on the true ones with a
 pooled slope of 0.941 (axial length 0.975): ``bench/shape_gain.py REC11 --episodes 20``; the gain
 is its inverse.  Measured, not tuned.  As ``SmootherConfig.shape_gain`` for recognised shapes it took
@@ -663,7 +662,6 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
     imu_model = ImuModel() if imu_model is None else imu_model
     if not np.all(np.isfinite(shapes)):
         raise ValueError("shapes contain NaN or inf")
-    shapes_in = shapes  # the second pass starts again from the caller's shapes
     shapes = deattenuate(shapes, rate, cfg.shape_gain, cfg.shape_gain_tau_s)
     idx = keyframes(T, rate, cfg.keyframe_rate)
     K = len(idx)
@@ -849,8 +847,10 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
     if cfg.map_factors and _map is None:
         links = associate(S, contact[idx], Rk, tk, idx, rate, cfg)
         logger.debug("smoother: %d map factors, second pass", len(links))
-        return smooth(shapes_in, contact, R0, t0, rate, gyro=gyro, accel=accel, imu_model=imu_model, motion=motion,
-                      pads=pads, node_sigma=node_sigma, config=cfg, progress=progress, _map=links)
+        # the second pass gets the shapes with the gain already applied
+        return smooth(shapes, contact, R0, t0, rate, gyro=gyro, accel=accel, imu_model=imu_model, motion=motion,
+                      pads=pads, node_sigma=node_sigma, config=dataclasses.replace(cfg, shape_gain=1.0),
+                      progress=progress, _map=links)
     R, t = _interpolate(shapes, idx, Rk, tk, contact)
     logger.debug("smoother: %d keyframes, %d pad factors, imu %s, learned motion %s", K, n_pads, use_imu,
                  motion is not None)
