@@ -138,7 +138,7 @@ def _motion_train(args) -> int:
     try:
         r = train_motion(args.data, args.out, sensors=args.sensors, target=args.target, epochs=args.epochs,
                          seed=args.seed, shapes=args.shapes, progress=show, detector=args.detector,
-                         neighbours=args.neighbours)
+                         neighbours=args.neighbours, beta=args.beta)
     except (DatasetError, ValueError, FileNotFoundError) as exc:
         print(f"mapping motion-train: error: {exc}", file=sys.stderr)
         return 2
@@ -222,6 +222,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--detector", type=Path, default=None,
                    help="pad target: the contact detector whose anchored intervals it trains on (default the shipped one of --sensors)")
     p.add_argument("--neighbours", action="store_true", help="also read the two neighbouring units' threads")
+    p.add_argument("--beta", type=float, default=0.0,
+                   help="beta-NLL weight sigma**(2 beta) per sample (0: plain Gaussian NLL, the default; 0.5: Seitzer et al. 2022)")
     p.set_defaults(func=_motion_train)
     p = sub.add_parser("report", help="compare several explore runs in one page")
     p.add_argument("dirs", nargs="+", help="explore output folders")

@@ -379,9 +379,22 @@ def episode_samples(rec: dict, config: MotionConfig, contact: np.ndarray | None 
     return x[keep], (y[keep] / scale).astype(np.float32)
 
 
+def gaussian_nll(mu, log_sigma, y, beta: float = 0.0):
+    """Mean Gaussian negative log-likelihood (constant dropped), optionally beta-weighted.
+
+    ``beta > 0``: each element's NLL is weighted by ``sigma ** (2 beta)`` with no gradient through
+    the weight (beta-NLL, Seitzer et al. 2022), so the mean's gradient is ``(mu - y) sigma**(2 beta - 2)``:
+    ``1 / sigma**2`` at 0 (plain NLL), independent of sigma at 1 (MSE).  Tensors of one shape.
+    """
+    per = 0.5 * ((y - mu) / log_sigma.exp()) ** 2 + log_sigma
+    if beta:
+        per = per * (2.0 * beta * log_sigma).detach().exp()
+    return per.mean()
+
+
 def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 0, hidden: int = 128,
                  target: str = "motion", shapes: str = "true", progress=None, detector=None,
-                 neighbours: bool = False) -> dict:
+                 neighbours: bool = False, beta: float = 0.0) -> dict:
     """Train a motion model on dataset episodes of the train split; validate on the val split.
 
     ``target="pad"`` trains on the intervals a contact detector calls anchored: ``detector`` (a
@@ -392,6 +405,14 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
     ``shapes="recognised"`` (pad target): the pad fit of each training interval comes from the
     shipped recogniser's shapes, as it will in the headline, so the model learns the motion
     beyond *that* fit, and its sigma covers the recognition error too.
+
+    ``beta``: the beta-NLL loss of Seitzer et al. (2022, "On the pitfalls of heteroscedastic
+    uncertainty estimation with probabilistic neural networks"): each sample's Gaussian NLL is
+    weighted by its predicted ``sigma ** (2 beta)`` (no gradient through the weight).  With plain
+    NLL (``beta=0``, the models shipped before) the mean's gradient is scaled by ``1 / sigma**2``,
+    so the samples the model finds uncertain (a sliding grip) barely shape its mean and it
+    under-predicts them; ``beta=0.5`` is the paper's recommended value, ``1`` is plain MSE for the mean.
+    Validation reports the plain NLL either way.
 
     Parameters
     ----------
@@ -411,6 +432,8 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
 
     from .explore import load_episode
 
+    if not 0.0 <= beta <= 1.0:  # before any data is read
+        raise ValueError(f"beta must be in [0, 1], got {beta}")
     config = MotionConfig(sensors=sensors, hidden=hidden, target=target, shapes=shapes, neighbours=neighbours)
     contact_model = recognizer = None
     if shapes == "recognised":
@@ -455,9 +478,8 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
     opt = torch.optim.AdamW(net.parameters(), lr=2e-3, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, epochs)
 
-    def nll(x, y):
-        mu, logs = model._forward(x)
-        return (0.5 * ((y - mu) / logs.exp()) ** 2 + logs).mean()
+    def nll(x, y, beta=0.0):
+        return gaussian_nll(*model._forward(x), y, beta)
 
     history = []
     for ep in range(epochs):
@@ -465,7 +487,7 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
         for b in range(0, len(perm), 1024):
             i = perm[b:b + 1024]
             opt.zero_grad()
-            loss = nll(xtr[i], ytr[i])
+            loss = nll(xtr[i], ytr[i], beta)
             loss.backward()
             opt.step()
         sched.step()
@@ -481,12 +503,13 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
         z = np.abs(err) / logs.exp().numpy()
     rmse = np.sqrt((err**2).mean(0))
     zero_rmse = np.sqrt((yva.numpy() ** 2).mean(0))
-    report = {"sensors": sensors, "target": target, "shapes": shapes, "epochs": epochs, "seed": seed, "n_train": int(len(xtr)), "n_val": int(len(xva)),
+    report = {"sensors": sensors, "target": target, "shapes": shapes, "epochs": epochs, "seed": seed, "beta": beta, "n_train": int(len(xtr)), "n_val": int(len(xva)),
               "val_nll": history[-1], "val_rmse_deg_mm": rmse.tolist(), "zero_motion_rmse_deg_mm": zero_rmse.tolist(),
               "within_1_sigma": float((z < 1).mean()), "within_2_sigma": float((z < 2).mean()), "history": history}
     from simdata.io import write_json_atomic
 
     model.save(out, extra={"data": [str(Path(d).resolve()) for d in ([data] if isinstance(data, (str, Path)) else data)],
-                           "detector": None if target != "pad" else str(detector or f"shipped ({sensors})")})
+                           "detector": None if target != "pad" else str(detector or f"shipped ({sensors})"),
+                           "beta": beta})
     write_json_atomic(Path(out) / "train.json", report)
     return report

@@ -554,3 +554,19 @@ def test_pad_model_trains_on_recognised_shapes_and_refuses_a_bad_choice(tmp_path
                          "--sensors", "touch", "--epochs", "1", "--detector", str(tmp_path / "never")]) == 2
     assert not (tmp_path / "pad_never").exists()
     assert json.loads((out / "config.json").read_text())["extra"]["detector"] == "shipped (touch)"  # the touch set's detector
+
+
+def test_beta_nll_weights_the_mean_gradient_by_sigma():
+    """beta-NLL (the pad models' training loss option): the mean's gradient is (mu - y) sigma**(2 beta - 2) / n."""
+    import torch
+
+    from mapping.motion import gaussian_nll
+
+    sigma = np.array([0.1, 10.0])
+    log_sigma, y = torch.log(torch.tensor(sigma)), torch.zeros(2, dtype=torch.float64)
+    for beta in (0.0, 0.5, 1.0):
+        mu = torch.ones(2, dtype=torch.float64, requires_grad=True)
+        gaussian_nll(mu, log_sigma, y, beta).backward()
+        np.testing.assert_allclose(mu.grad.numpy(), 0.5 * sigma ** (2 * beta - 2), rtol=1e-12)
+    with pytest.raises(ValueError, match="beta"):
+        MO.train_motion([], "/nonexistent", target="pad", beta=2.0)
