@@ -50,8 +50,7 @@ def main(argv=None) -> dict:
                 p, lo = detect_episode(det, rec, imu=True), MO.PAD_MIN_CONTACT
             else:
                 p, lo = rec["contact_truth"]["bilateral"].astype(float), 0.5
-            p_int = np.stack([p[idx[j - 1]:idx[j] + 1].min(axis=0) for j in range(1, len(idx))])
-            anchored = p_int >= lo
+            anchored = SM.interval_contact(p, idx) >= lo
             pred.append(mu[anchored])
             true.append(res[anchored])
     P, Y = np.concatenate(pred), np.concatenate(true)

@@ -360,7 +360,7 @@ def episode_samples(rec: dict, config: MotionConfig, contact: np.ndarray | None 
     pad fit taken from ``shapes`` ((T, U, 12, 3), m; needed when ``config.shapes`` is
     ``recognised``) or else the true shapes.
     """
-    from .smoother import keyframes
+    from .smoother import interval_contact, keyframes
 
     T = len(rec["time"])
     idx = keyframes(T, rec["rate"], rec["rate"] / config.every)
@@ -373,7 +373,7 @@ def episode_samples(rec: dict, config: MotionConfig, contact: np.ndarray | None 
     if config.shapes == "recognised" and shapes is None:
         raise ValueError("a pad model on recognised shapes needs the recognised shapes")
     y = pad_residuals(rec["shapes_true"] if config.shapes == "true" else shapes, rec["R"], rec["t"], idx)
-    p = np.stack([contact[idx[j]:idx[j + 1] + 1].min(axis=0) for j in range(len(idx) - 1)])
+    p = interval_contact(contact, idx)
     keep = (p >= PAD_MIN_CONTACT) & (np.abs(y[..., :3]).max(axis=-1) < PAD_OUTLIER[0]) & (
         np.abs(y[..., 3:]).max(axis=-1) < PAD_OUTLIER[1])
     return x[keep], (y[keep] / scale).astype(np.float32)
@@ -478,8 +478,8 @@ def train_motion(data, out, sensors: str = "all", epochs: int = 30, seed: int = 
     opt = torch.optim.AdamW(net.parameters(), lr=2e-3, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, epochs)
 
-    def nll(x, y, beta=0.0):
-        return gaussian_nll(*model._forward(x), y, beta)
+    def nll(x, y, b=0.0):
+        return gaussian_nll(*model._forward(x), y, b)
 
     history = []
     for ep in range(epochs):

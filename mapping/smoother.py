@@ -706,7 +706,7 @@ def smooth(shapes: np.ndarray, contact: np.ndarray, R0: np.ndarray, t0: np.ndarr
             Zp = Zp @ _expmap(np.asarray(cfg.pad_slip, dtype=float))
         cov_p = np.linalg.inv(point_fit_information(S[1:][:, :, WAIST_NODES], cfg.pad_sigma))
         cov_p[..., :3, :3] += np.eye(3) * cfg.pad_rot_sigma**2
-    p_int = np.stack([contact[idx[j - 1]:idx[j] + 1].min(axis=0) for j in range(1, K)]) if K > 1 else np.zeros((0, U))
+    p_int = interval_contact(contact, idx)
     use_imu = gyro is not None
     chained = use_imu and cfg.imu_chain
     free_sigma = cfg.imu_free_sigma if chained and cfg.imu_free_sigma is not None else cfg.free_sigma
@@ -1146,6 +1146,19 @@ def keyframes(T: int, rate: float, keyframe_rate: float = 10.0) -> np.ndarray:
     if idx[-1] != T - 1:
         idx = np.r_[idx, T - 1]
     return idx
+
+
+def interval_contact(contact: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Lowest anchoring probability over each keyframe interval (both ends included): ``(K - 1, U) float``.
+
+    ``contact`` is ``(T, U)`` per frame, ``idx`` the ``(K,)`` keyframe indices.  An interval counts
+    as anchored only as far as its least anchored frame: the pad factor, the pad model's training
+    intervals and ``bench/pad_bias.py`` all read this.
+    """
+    contact = np.asarray(contact)
+    if len(idx) < 2:
+        return np.zeros((0,) + contact.shape[1:])
+    return np.stack([contact[idx[j - 1]:idx[j] + 1].min(axis=0) for j in range(1, len(idx))])
 
 
 def _interpolate(shapes: np.ndarray, idx: np.ndarray, Rk: np.ndarray, tk: np.ndarray, contact: np.ndarray

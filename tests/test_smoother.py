@@ -570,3 +570,9 @@ def test_beta_nll_weights_the_mean_gradient_by_sigma():
         np.testing.assert_allclose(mu.grad.numpy(), 0.5 * sigma ** (2 * beta - 2), rtol=1e-12)
     with pytest.raises(ValueError, match="beta"):
         MO.train_motion([], "/nonexistent", target="pad", beta=2.0)
+
+
+def test_interval_contact_is_the_least_anchored_frame_of_each_interval():
+    contact = np.array([[1.0, 0.0], [0.3, 1.0], [0.9, 1.0], [0.8, 0.4], [1.0, 1.0]])
+    np.testing.assert_array_equal(SM.interval_contact(contact, np.array([0, 2, 4])), [[0.3, 0.0], [0.8, 0.4]])
+    assert SM.interval_contact(contact, np.array([3])).shape == (0, 2)
