@@ -37,6 +37,7 @@ from torch import nn
 
 from simdata import frames, t6
 from simdata.params import GEOMETRY
+from simdata.sensors import UNPLAY_THRESHOLD, PlayInverse
 
 log = logging.getLogger(__name__)
 
@@ -102,6 +103,14 @@ class ModelConfig:
         TCN only (:class:`recog.tcn.ShapeTCN`): residual blocks of causal convolutions of kernel 3
         and dilation 1, 2, 4, ...: a receptive field of ``1 + 2 (2**levels - 1)`` frames.  0
         (default) for the other kinds.
+    unplay : float
+        Invert the thread sensor's hysteresis before the network (``simdata.sensors.PlayInverse``):
+        the band width, as a fraction, of the sensor the model is trained for (the dataset's
+        ``sensor.hysteresis``); 0 (default): the readings go in as they are.  The direction state
+        is history, carried by :class:`ShapeRecognizer` from the start of a sequence and applied to
+        whole episodes in training, so every kind (the MLP too) gets it.
+    unplay_threshold : float
+        Reversal threshold of that inverse, m (``simdata.sensors.UNPLAY_THRESHOLD``).
     """
 
     hidden_size: int = 64
@@ -114,6 +123,8 @@ class ModelConfig:
     history: int = 1
     encoder: int = 0
     levels: int = 0
+    unplay: float = 0.0
+    unplay_threshold: float = UNPLAY_THRESHOLD
 
     def __post_init__(self) -> None:
         h = self.hidden_size
@@ -140,7 +151,7 @@ class ModelConfig:
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"ModelConfig.{name} must be a bool, got {getattr(self, name)!r}")
             object.__setattr__(self, name, bool(getattr(self, name)))
-        for name in ("dropout", "strut_length"):
+        for name in ("dropout", "strut_length", "unplay", "unplay_threshold"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(float(v)):
                 raise ValueError(f"ModelConfig.{name} must be a finite number, got {v!r}")
@@ -149,6 +160,10 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.dropout must be in [0, 1), got {self.dropout!r}")
         if self.strut_length <= 0.0:
             raise ValueError(f"ModelConfig.strut_length must be > 0 m, got {self.strut_length!r}")
+        if not 0.0 <= self.unplay < 1.0:
+            raise ValueError(f"ModelConfig.unplay must be a hysteresis fraction in [0, 1), got {self.unplay!r}")
+        if self.unplay_threshold <= 0.0:
+            raise ValueError(f"ModelConfig.unplay_threshold must be > 0 m, got {self.unplay_threshold!r}")
 
     @property
     def n_inputs(self) -> int:
@@ -159,10 +174,16 @@ class ModelConfig:
         """Plain JSON-ready dict of the fields (``sigma`` and ``history`` only where not default,
         so that checkpoints without them read as before)."""
         d = dataclasses.asdict(self)
-        for k, default in (("sigma", False), ("history", 1), ("encoder", 0), ("levels", 0)):
+        for k, default in (("sigma", False), ("history", 1), ("encoder", 0), ("levels", 0), ("unplay", 0.0)):
             if d[k] == default:
                 del d[k]
+        if "unplay" not in d:
+            del d["unplay_threshold"]
         return d
+
+    def play_inverse(self) -> PlayInverse | None:
+        """The sensor front end this config asks for (a fresh state), or None."""
+        return PlayInverse(self.unplay, self.unplay_threshold) if self.unplay else None
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
@@ -659,6 +680,7 @@ class ShapeRecognizer:
             raise ValueError(f"n_units must be an integer >= 1, got {n_units!r}")
         self.model = model
         self.n_units = int(n_units)
+        self._unplay = model.config.play_inverse()  # the sensor front end's direction state
         self._kernel: _LSTMKernel | None = None
         self._state = None
         self._sigma: np.ndarray | None = None
@@ -686,6 +708,8 @@ class ShapeRecognizer:
             self._kernel = None
         self._state = None
         self._sigma = None
+        if self._unplay is not None:
+            self._unplay.reset()
 
     def step(self, readings: np.ndarray, valves: np.ndarray) -> np.ndarray:
         """One time step of every unit, carrying the recurrent state.
@@ -703,6 +727,8 @@ class ShapeRecognizer:
             Unit shapes, m (a new array).
         """
         r, v = _check_step_inputs(readings, valves, self.n_units)
+        if self._unplay is not None:
+            r = self._unplay.step(r).astype(np.float32)
         if self._kernel is not None:
             out = self._kernel.step(r, v)
             if self.has_sigma:
@@ -734,6 +760,8 @@ class ShapeRecognizer:
             Only with ``return_sigma``.
         """
         r, v = _check_sequence_inputs(readings, valves, self.n_units)
+        if self.model.config.unplay:
+            r = self.model.config.play_inverse().apply(r).astype(np.float32)
         if return_sigma and not self.has_sigma:
             raise ValueError("this model has no uncertainty head (config.sigma is false)")
         if len(r) == 0:

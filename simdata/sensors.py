@@ -216,6 +216,98 @@ SENSOR_LEVELS: dict[str, SensorModel] = {
 """The named sensor levels: ``clean`` (slack and range clip only), ``default``, ``harsh`` (>= 2x)."""
 
 
+UNPLAY_THRESHOLD = 1.2 * MM
+"""Default reversal threshold of :class:`PlayInverse`, m: four times the default white noise.
+Chosen on training crawls only (``REC11``'s train and val splits, ``docs/sensors.md``): over
+0.3-2 mm the slope of the 0.1 s changes of the compensated readings on the true lengths goes
+0.98 -> 1.01 and their rms error falls as the threshold rises (fewer false reversals); at 1.2 mm
+the shipped MLP's recognised node changes have a slope of 1.00 (0.946 uncompensated)."""
+
+
+class PlayInverse:
+    """Causal inverse of the sensor's hysteresis (step 2 of :meth:`SensorModel.apply`), per thread.
+
+    The play operator lags the length by half its band, ``hysteresis * length / 2``, in the
+    direction of travel: a rising thread reads ``x (1 - h/2)``, a falling one ``x (1 + h/2)``, and
+    after a reversal the reading stands still until the length has crossed the band.  So the
+    swing of every reading is short by the band at each reversal, and anything that integrates
+    changes of the readings (a shape's stride, odometry) comes up short: a recogniser trained for
+    node error does not undo it (it costs little node error), and a memoryless one cannot (which
+    way the thread last moved is history).  This keeps that history as one direction ``d`` per
+    thread: a Schmitt trigger on the reading, flipped when the reading has moved ``threshold``
+    back from its extreme since the last flip (0 until the first move of that size, as the
+    operator starts at its input), and returns ``reading / (1 - d h / 2)``.
+
+    The length inside the band after a reversal is not observable (the reading stands still), so
+    the estimate keeps the extreme there and jumps by the band when the reversal is detected: the
+    stroke comes out whole, at the price of a band-sized error for the frames in between.
+    Drift, noise and quantisation pass through unchanged (``threshold`` keeps noise from
+    flipping ``d``; below ~3 noise std it flips on noise).
+
+    Parameters
+    ----------
+    hysteresis : float
+        Band width of the sensor being inverted, as a fraction (``SensorModel.hysteresis``: the
+        calibration of the real thread).  0 returns the readings unchanged.
+    threshold : float
+        Reversal threshold, m (> 0; default :data:`UNPLAY_THRESHOLD`).
+
+    Examples
+    --------
+    ``PlayInverse(0.015).apply(readings)`` for a recorded ``(T, n_units, 24)`` sequence, or
+    ``inv.reset()`` then ``inv.step(reading)`` per frame: the same numbers.
+    """
+
+    def __init__(self, hysteresis: float, threshold: float = UNPLAY_THRESHOLD):
+        for name, v in (("hysteresis", hysteresis), ("threshold", threshold)):
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not math.isfinite(float(v)):
+                raise ValueError(f"PlayInverse.{name} must be a finite number, got {v!r}")
+        if not 0.0 <= float(hysteresis) < 1.0:
+            raise ValueError(f"PlayInverse.hysteresis must be a fraction in [0, 1), got {hysteresis!r}")
+        if float(threshold) <= 0.0:
+            raise ValueError(f"PlayInverse.threshold must be > 0 m, got {threshold!r}")
+        self.hysteresis, self.threshold = float(hysteresis), float(threshold)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the directions (start of a sequence)."""
+        self._d = self._ext = self._hi = self._lo = None
+
+    def step(self, reading: np.ndarray) -> np.ndarray:
+        """One frame: ``reading`` (any shape, one entry per thread), m; returns the estimate (float64)."""
+        y = np.asarray(reading, dtype=float)
+        if self.hysteresis == 0.0:
+            return y.copy()
+        if self._d is None:
+            self._d = np.zeros(y.shape)
+            self._ext, self._hi, self._lo = y.copy(), y.copy(), y.copy()
+        d, ext, th = self._d, self._ext, self.threshold
+        # undecided threads (no move of threshold yet) track both extremes
+        np.maximum(self._hi, y, out=self._hi)
+        np.minimum(self._lo, y, out=self._lo)
+        rise, fall = d > 0, d < 0
+        # a rise keeps its maximum, a fall its minimum; a move of threshold back flips the direction
+        np.copyto(ext, np.maximum(ext, y), where=rise)
+        np.copyto(ext, np.minimum(ext, y), where=fall)
+        up = (fall & (y > ext + th)) | ((d == 0) & (y > self._lo + th))
+        down = (rise & (y < ext - th)) | ((d == 0) & (y < self._hi - th))
+        d[up], d[down] = 1.0, -1.0
+        np.copyto(ext, y, where=up | down)
+        return y / (1.0 - 0.5 * self.hysteresis * d)
+
+    def apply(self, readings: np.ndarray) -> np.ndarray:
+        """A whole sequence from a fresh state: ``readings`` (T, ...) -> (T, ...) float64; the state is reset after."""
+        y = np.asarray(readings, dtype=float)
+        if y.ndim < 1:
+            raise ValueError(f"readings must have a time axis first, got shape {y.shape}")
+        self.reset()
+        out = np.empty_like(y)
+        for k in range(len(y)):
+            out[k] = self.step(y[k])
+        self.reset()
+        return out
+
+
 DEG = math.pi / 180.0
 """One degree, rad."""
 G0 = 9.80665

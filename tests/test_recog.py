@@ -131,6 +131,7 @@ def test_neighbour_valve_features():
     lambda n: ShapeLSTM(ModelConfig(hidden_size=16, encoder=24, sigma=True), n, seed=3),
     lambda n: MLPBaseline(ModelConfig(hidden_size=16, history=4, sigma=True), n, seed=3),
     lambda n: ShapeTCN(ModelConfig(hidden_size=16, levels=3, sigma=True), n, seed=3),
+    lambda n: MLPBaseline(ModelConfig(hidden_size=16, sigma=True, unplay=0.015, unplay_threshold=2e-4), n, seed=3),
 ])
 def test_streaming_equals_batched(make, data):
     readings, valves, shapes = data
@@ -475,3 +476,31 @@ def test_tcn_is_causal_and_sees_its_receptive_field(data):
         MLPBaseline(ModelConfig(hidden_size=16, levels=2))
     with pytest.raises(ValueError, match="levels"):
         ShapeLSTM(ModelConfig(hidden_size=16, levels=2))
+
+
+def test_the_sensor_front_end_runs_before_the_network_from_the_start_of_a_sequence(data):
+    """``ModelConfig.unplay``: the recogniser feeds the network ``PlayInverse`` of the readings,
+    carried from the first frame, and the setting survives a save and load."""
+    import tempfile
+
+    from simdata.sensors import PlayInverse
+
+    readings, valves, shapes = data
+    cfg = ModelConfig(hidden_size=16, unplay=0.015, unplay_threshold=2e-4)
+    model = MLPBaseline(cfg, Normalizer.fit(readings, valves, shapes), seed=3)
+    got = ShapeRecognizer(model, n_units=5).predict(readings[0], valves[0])
+    inv = PlayInverse(0.015, 2e-4).apply(readings[0]).astype(np.float32)
+    assert not np.allclose(inv, readings[0])  # the front end does something on these readings
+    with torch.inference_mode():
+        want = model(torch.from_numpy(inv)[None], torch.from_numpy(valves[0].astype(np.float32))[None])[0][0].numpy()
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    plain = MLPBaseline(ModelConfig(hidden_size=16), model.normalizer, seed=3)
+    plain.load_state_dict(model.state_dict())
+    assert np.abs(ShapeRecognizer(plain, n_units=5).predict(readings[0], valves[0]) - got).max() > 1e-6
+    with tempfile.TemporaryDirectory() as tmp:
+        save_model(tmp, model)
+        loaded, meta = load_model(tmp)
+        assert meta["config"]["unplay"] == 0.015 and loaded.config.unplay_threshold == 2e-4
+        np.testing.assert_allclose(ShapeRecognizer(loaded, n_units=5).predict(readings[0], valves[0]), got, atol=1e-6)
+    with pytest.raises(ValueError, match="unplay"):
+        ModelConfig(unplay=1.5)

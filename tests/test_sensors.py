@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from simdata.params import GEOMETRY
-from simdata.sensors import SENSOR_LEVELS, SensorModel, sensor_model
+from simdata.sensors import SENSOR_LEVELS, PlayInverse, SensorModel, sensor_model
 
 L0 = GEOMETRY.natural_length
 RATE = 50.0
@@ -58,6 +58,33 @@ def test_hysteresis_loop_width():
     assert width == pytest.approx(0.015 * 0.085, rel=0.02)
     assert y[0] == x[0, 0]  # operator starts at the input
     assert np.all(np.abs(y - x[:, 0]) <= 0.0075 * x[:, 0] + 1e-15)
+
+
+def test_play_inverse_restores_the_stroke_the_hysteresis_takes():
+    """Up and down strokes through the play operator come out short by the band at each
+    reversal; the inverse gives them back whole (to the threshold's delay), streams as it
+    batches, starts at the input and leaves a sensor without hysteresis alone."""
+    m = only(hysteresis=0.015)
+    t = np.arange(1000) / RATE
+    x = (0.08 + 0.012 * np.abs(((t / 2.0) % 2.0) - 1.0) * 2.0 - 0.012)[:, None] * np.ones((1, 3))  # triangle, 2 s strokes
+    y = m.apply(x, RATE, None)
+    inv = PlayInverse(0.015, threshold=0.3e-3)
+    z = inv.apply(y)
+    np.testing.assert_array_equal(np.stack([inv.step(r) for r in y]), z)
+    assert z[0, 0] == y[0, 0]  # no direction before the first move
+    stroke = lambda a: np.ptp(a[300:, 0])  # noqa: E731
+    assert stroke(y) < stroke(x) - 0.5 * 0.015 * 0.08  # the play operator shortens each stroke by ~ the band
+    assert stroke(z) == pytest.approx(stroke(x), abs=2e-5)
+    moving = np.abs(np.gradient(x[:, 0])) > 0
+    late = np.arange(len(t)) > 300
+    # away from the reversals (once the threshold is crossed) the length is recovered exactly
+    err = np.abs(z[:, 0] - x[:, 0])[late & moving]
+    assert np.median(err) < 1e-9 and err.max() < 0.015 * 0.095
+    np.testing.assert_array_equal(PlayInverse(0.0).apply(y), y)
+    with pytest.raises(ValueError, match="threshold"):
+        PlayInverse(0.015, threshold=0.0)
+    with pytest.raises(ValueError, match="hysteresis"):
+        PlayInverse(1.2)
 
 
 def test_drift_after_one_minute():

@@ -529,6 +529,29 @@ def test_tcn_trains_saves_and_loads(tiny, tmp_path):
     assert shapes.shape == (4, 5, 12, 3) and np.isfinite(shapes).all()
 
 
+def test_the_sensor_front_end_trains_on_whole_episodes(tiny, tmp_path, monkeypatch):
+    """``model.unplay``: training feeds the network ``PlayInverse`` of each whole episode (the
+    recorded val readings and every resampled training draw), as the recogniser will."""
+    from recog import load_model
+    from simdata.sensors import PlayInverse
+    from training import data as D
+
+    seen = []
+    real = D.episodewise
+    monkeypatch.setattr("training.train.episodewise", lambda split, r, fn: seen.append((split.name, r.shape)) or real(split, r, fn))
+    run = tmp_path / "unplay"
+    train(cfg(tiny, kind="mlp", max_steps=4, burn_in=0, resample_sensor="default",
+              model={"hidden_size": 8, "unplay": 0.015}), run, progress=False)
+    assert [name for name, _ in seen] == ["train", "val"]
+    model, meta = load_model(run / "model")
+    assert model.config.unplay == 0.015 and meta["config"]["unplay"] == 0.015
+    split = D.load_split(tiny, "val")  # episode by episode, each from its first frame
+    both = real(split, split.readings, PlayInverse(0.015).apply)
+    for e in range(split.n_episodes):
+        r = split.episode(e)["readings"]
+        np.testing.assert_allclose(both[split.starts[e]:split.starts[e + 1]], PlayInverse(0.015).apply(r), atol=1e-7)
+
+
 def test_train_worlds_take_each_dataset_in_proportion():
     from training.data import INDEX_OFFSET
     from training.train import first_worlds

@@ -101,6 +101,35 @@ class SplitData:
                        name if name is not None else self.name)
 
 
+def episodewise(split: SplitData, readings: np.ndarray, fn) -> np.ndarray:
+    """``fn`` applied to each episode's readings from its first frame (a causal front end such as
+    ``simdata.sensors.PlayInverse.apply``), episodes of equal length in one call.
+
+    Parameters
+    ----------
+    split : SplitData
+        Gives the episode boundaries.
+    readings : (N, U, 24) float
+        Readings of ``split`` (its own or a resampled draw).
+    fn : callable
+        ``(T, E, U, 24) -> (T, E, U, 24)``, each trailing entry independent.
+
+    Returns
+    -------
+    (N, U, 24) float32
+    """
+    out = np.empty(readings.shape, np.float32)
+    by_len: dict[int, list[int]] = {}
+    for e, T in enumerate(split.episode_lengths):
+        by_len.setdefault(int(T), []).append(e)
+    for T, eps in sorted(by_len.items()):
+        y = np.stack([readings[split.starts[e]:split.starts[e + 1]] for e in eps], axis=1)
+        z = fn(y)
+        for i, e in enumerate(eps):
+            out[split.starts[e]:split.starts[e + 1]] = z[:, i]
+    return out
+
+
 def _concat(parts: list[dict], indices: list, worlds: list, name: str) -> SplitData:
     n = [len(p["readings"]) for p in parts]
     starts = np.concatenate([[0], np.cumsum(n)]).astype(np.int64)
@@ -391,6 +420,10 @@ class SensorResampler:
     seed : int
     every : int
         Epochs per draw (>= 1).
+    front_end : callable, optional
+        ``(T, E, U, 24) -> (T, E, U, 24)`` applied to every draw (:func:`episodewise`): the
+        model's sensor front end (``ModelConfig.unplay``), so it sees its training readings as the
+        recogniser will feed them.
     drift_start_s : float
         Start every episode's drift where the random walk would be after ``t0 ~ U(0, drift_start_s)``
         s (an offset per thread ~ N(0, drift_per_minute^2 t0 / 60)), as for a window late in a long
@@ -399,7 +432,7 @@ class SensorResampler:
     """
 
     def __init__(self, split: SplitData, level: str, rate: float, seed: int, every: int = 1,
-                 drift_start_s: float = 0.0):
+                 drift_start_s: float = 0.0, front_end=None):
         from simdata.sensors import sensor_model
 
         if split.lengths is None:
@@ -407,6 +440,7 @@ class SensorResampler:
         self.split, self.model, self.rate = split, sensor_model(level), float(rate)
         self.seed, self.every = int(seed), max(1, int(every))
         self.drift_start_s = float(drift_start_s)
+        self.front_end = front_end  # applied to each draw, episode by episode (the model's sensor front end)
         self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
         self._futures: dict[int, concurrent.futures.Future] = {}
         self._cache: tuple[int, np.ndarray] | None = None
@@ -427,7 +461,7 @@ class SensorResampler:
                 noisy = np.clip(noisy + off, self.model.range_min, self.model.range_max).astype(np.float32)
             for i, e in enumerate(eps):
                 out[sp.starts[e]:sp.starts[e + 1]] = noisy[:, i]
-        return out
+        return out if self.front_end is None else episodewise(sp, out, self.front_end)
 
     def readings(self, epoch: int) -> np.ndarray:
         """(N, U, 24) float32 readings for ``epoch``; starts computing the next draw in the background."""

@@ -45,7 +45,7 @@ from simdata.dataset import Dataset
 
 from . import checkpoint as ckpt
 from .config import ConfigError, TrainConfig
-from .data import (INDEX_OFFSET, SensorResampler, SplitData, Windows, WindowSampler, augment_noise, effective_window, fit_normalizer, gather,
+from .data import (INDEX_OFFSET, SensorResampler, episodewise, SplitData, Windows, WindowSampler, augment_noise, effective_window, fit_normalizer, gather,
                    split_fingerprint, train_val_many)
 
 log = logging.getLogger(__name__)
@@ -578,8 +578,14 @@ def _train(config: TrainConfig, run: pathlib.Path, dist: Dist, resume: bool, sto
     if config.train_worlds and config.train_worlds < train_set.n_episodes:
         log.info("using %d of %d training episodes (train_worlds)", config.train_worlds, train_set.n_episodes)
         train_set = train_set.subset(first_worlds(train_set.indices, config.train_worlds), "train")
+    # the sensor front end (ModelConfig.unplay) runs on whole episodes, as ShapeRecognizer runs it on a sequence
+    inverse = config.model.play_inverse()
+    front_end = None if inverse is None else inverse.apply
+    if front_end is not None:
+        train_set = dataclasses.replace(train_set, readings=episodewise(train_set, train_set.readings, front_end))
+        val_set = dataclasses.replace(val_set, readings=episodewise(val_set, val_set.readings, front_end))
     resampler = (SensorResampler(train_set, config.resample_sensor, ds.rate_hz, config.seed, config.resample_every,
-                                 drift_start_s=config.drift_start_s)
+                                 drift_start_s=config.drift_start_s, front_end=front_end)
                  if config.resample_sensor else None)
     fingerprint = "+".join(split_fingerprint(d, "train") + "/" + split_fingerprint(d, "val") for d in dss)
     window = effective_window(train_set.episode_lengths, config.window)
