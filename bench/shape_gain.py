@@ -1,11 +1,12 @@
 """How much the recogniser attenuates shape changes: the calibration of ``mapping.smoother.RECOGNISED_SHAPE_GAIN``.
 
-A regression model trained for the lowest error per frame shrinks its output toward what it has
-seen most, so the shapes it recognises change less than the true ones: unbiased per frame, but
-biased in what odometry integrates (the units' strides).  This prints, over the training episodes
-of the given datasets, the least-squares slope of the recognised 0.1 s node changes on the true
-ones (pooled over every unit, node and coordinate, and the same for the unit's axial length) and
-its inverse, the gain that ``SmootherConfig.shape_gain`` can apply to the recognised shapes' fast
+The shapes a recogniser gives change less than the true ones: a small error per frame, but a bias
+in what odometry integrates (the units' strides).  ``--effects`` shows where it comes from: the
+thread sensor's hysteresis, which shortens every stroke of the readings by its band
+(``docs/sensors.md``; ``simdata.sensors.PlayInverse`` undoes it).  This prints, over the episodes
+of a split of the given datasets, the least-squares slope of the recognised 0.1 s node changes on
+the true ones (pooled over every unit, node and coordinate, and the same for the unit's axial
+length), the mean node error, the rms error of the 0.1 s node changes, and the slope's inverse, the gain that ``SmootherConfig.shape_gain`` can apply to the recognised shapes' fast
 changes (an option: it lowered the development crawls' drift and failed held out, ``docs/mapping.md``).
 
 ``RECOGNISED_SHAPE_GAIN`` was measured on 20 training crawls of ``REC11`` (250 s six-pad caves and pipes,
@@ -64,7 +65,7 @@ def main(argv=None) -> dict:
     def length(S):
         return np.linalg.norm(S[..., TOP, :].mean(-2) - S[..., BOTTOM, :].mean(-2), axis=-1)
 
-    sums = {name: np.zeros(6) for name in variants}
+    sums = {name: np.zeros(8) for name in variants}
     per_episode = []
     for data in args.data:
         info = json.loads((data / "info.json").read_text())
@@ -91,7 +92,8 @@ def main(argv=None) -> dict:
                 est, _ = X.recognise(recognizer, readings, rec["valves"])
                 de, le = np.diff(est[::step], axis=0), np.diff(length(est[::step]), axis=0)
                 err = np.linalg.norm(est - rec["shapes_true"], axis=-1)
-                s = np.array([(de * dt).sum(), (dt * dt).sum(), (le * lt).sum(), (lt * lt).sum(), err.sum(), err.size])
+                s = np.array([(de * dt).sum(), (dt * dt).sum(), (le * lt).sum(), (lt * lt).sum(), err.sum(), err.size,
+                              ((de - dt) ** 2).sum(), dt.size])
                 sums[name] += s
                 if sensor is None:
                     per_episode.append(s[0] / s[1])
@@ -99,18 +101,20 @@ def main(argv=None) -> dict:
     s = sums["recorded"]
     doc = {"episodes": len(per_episode), "slope_nodes": s[0] / s[1], "gain_nodes": s[1] / s[0],
            "slope_length": s[2] / s[3], "gain_length": s[3] / s[2], "node_error_mm": 1000 * s[4] / s[5],
+           "change_rms_mm": 1000 * np.sqrt(s[6] / s[7]),
            "slope_nodes_per_episode": {"median": float(np.median(per_episode)), "min": float(np.min(per_episode)),
                                        "max": float(np.max(per_episode))},
            "unplay_mm": args.unplay}
     print(f"pooled over {len(per_episode)} episodes: node changes slope {doc['slope_nodes']:.4f} "
           f"(gain {doc['gain_nodes']:.4f}), axial length slope {doc['slope_length']:.4f} (gain {doc['gain_length']:.4f}), "
-          f"mean node error {doc['node_error_mm']:.3f} mm")
+          f"mean node error {doc['node_error_mm']:.3f} mm, rms error of the 0.1 s node changes {doc['change_rms_mm']:.3f} mm")
     if args.effects:
         doc["effects"] = {}
         for name, s in sums.items():
-            doc["effects"][name] = {"slope_nodes": s[0] / s[1], "slope_length": s[2] / s[3], "node_error_mm": 1000 * s[4] / s[5]}
+            doc["effects"][name] = {"slope_nodes": s[0] / s[1], "slope_length": s[2] / s[3], "node_error_mm": 1000 * s[4] / s[5],
+                                    "change_rms_mm": 1000 * np.sqrt(s[6] / s[7])}
             print(f"{name:>26}: node-change slope {s[0] / s[1]:.4f}, axial length {s[2] / s[3]:.4f}, "
-                  f"mean node error {1000 * s[4] / s[5]:.3f} mm")
+                  f"mean node error {1000 * s[4] / s[5]:.3f} mm, change rms {1000 * np.sqrt(s[6] / s[7]):.3f} mm")
     print(json.dumps(doc))
     return doc
 
