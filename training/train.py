@@ -45,7 +45,7 @@ from simdata.dataset import Dataset
 
 from . import checkpoint as ckpt
 from .config import ConfigError, TrainConfig
-from .data import (INDEX_OFFSET, SensorResampler, episodewise, SplitData, Windows, WindowSampler, augment_noise, effective_window, fit_normalizer, gather,
+from .data import (INDEX_OFFSET, SensorResampler, SplitData, episodewise, Windows, WindowSampler, augment_noise, effective_window, fit_normalizer, gather,
                    split_fingerprint, train_val_many)
 
 log = logging.getLogger(__name__)
@@ -579,8 +579,8 @@ def _train(config: TrainConfig, run: pathlib.Path, dist: Dist, resume: bool, sto
         log.info("using %d of %d training episodes (train_worlds)", config.train_worlds, train_set.n_episodes)
         train_set = train_set.subset(first_worlds(train_set.indices, config.train_worlds), "train")
     # the sensor front end (ModelConfig.unplay) runs on whole episodes, as ShapeRecognizer runs it on a sequence
-    inverse = config.model.play_inverse()
-    front_end = None if inverse is None else inverse.apply
+    # (a fresh inverse per call: the resampler's next draw runs in a background thread)
+    front_end = (lambda y: config.model.play_inverse().apply(y)) if config.model.unplay else None
     if front_end is not None:
         train_set = dataclasses.replace(train_set, readings=episodewise(train_set, train_set.readings, front_end))
         val_set = dataclasses.replace(val_set, readings=episodewise(val_set, val_set.readings, front_end))
