@@ -23,6 +23,7 @@ import numpy as np
 def main(argv=None) -> dict:
     import h5py
 
+    from simdata.params import GEOMETRY
     from simdata.sensors import SensorModel
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -33,7 +34,7 @@ def main(argv=None) -> dict:
     info = json.loads((args.data / "info.json").read_text())
     band = float(info["sensor"]["hysteresis"])
     play = SensorModel(noise=0.0, hysteresis=band, drift_per_minute=0.0, bits=0)
-    l0 = float(info["sensor"].get("range_min", 0.05))
+    l0 = GEOMETRY.natural_length  # a thread shorter than this is slack and reads l0
     step = max(1, int(round(0.1 * float(info["rate_hz"]))))
     acc = {"anchored": [[], []], "moving": [[], []]}
     for e in [e for e in info["episodes"] if e["split"] == args.split][: args.episodes]:

@@ -1,13 +1,12 @@
 """How much the recogniser attenuates shape changes: the calibration of ``mapping.smoother.RECOGNISED_SHAPE_GAIN``.
 
 The shapes a recogniser gives change less than the true ones: a small error per frame, but a bias
-in what odometry integrates (the units' strides).  ``--effects`` shows where it comes from: the
-thread sensor's hysteresis, which shortens every stroke of the readings by its band
-(``docs/sensors.md``; ``simdata.sensors.PlayInverse`` undoes it).  This prints, over the episodes
-of a split of the given datasets, the least-squares slope of the recognised 0.1 s node changes on
-the true ones (pooled over every unit, node and coordinate, and the same for the unit's axial
-length), the mean node error, the rms error of the 0.1 s node changes, and the slope's inverse, the gain that ``SmootherConfig.shape_gain`` can apply to the recognised shapes' fast
-changes (an option: it lowered the development crawls' drift and failed held out, ``docs/mapping.md``).
+in what odometry integrates (the units' strides).  This prints, over the episodes of a split of
+the given datasets, the least-squares slope of the recognised 0.1 s node changes on the true ones
+(pooled over every unit, node and coordinate, and the same for the unit's axial length), the mean
+node error, the rms error of the 0.1 s node changes, and the slope's inverse: the gain that
+``SmootherConfig.shape_gain`` can apply to the recognised shapes' fast changes (an option: it
+lowered the development crawls' drift and failed held out, ``docs/mapping.md``).
 
 ``RECOGNISED_SHAPE_GAIN`` was measured on 20 training crawls of ``REC11`` (250 s six-pad caves and pipes,
 ``docs/mapping.md``; not recogniser training data, never scored), with the shipped MLP:
