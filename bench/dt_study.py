@@ -78,6 +78,25 @@ def _euler(spec):
 # explicit) instead of implicitfast; fewer noslip iterations
 VARIANTS["euler"] = {"_spec": _euler}
 VARIANTS["base_ns2"] = {"noslip_iterations": 2}
+
+
+def _discrete(spec):
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_DISCRETE
+
+
+# MuJoCo's discrete integrator (3.13): constraint solve and implicit velocity update in one metric
+VARIANTS["discrete"] = {"_spec": _discrete}
+VARIANTS["dt4_discrete"] = {**VARIANTS["dt4"], "_spec": _discrete}
+VARIANTS["dt5_discrete"] = {**VARIANTS["dt5"], "_spec": _discrete}
+
+
+def _speculative(spec):
+    spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_SPECULATIVE
+
+
+# speculative contacts (MuJoCo 4.1): swept collision for geoms that move more than their thickness per step
+for _b in ("base", "dt4", "dt5"):
+    VARIANTS[_b + "_spec"] = {**VARIANTS[_b], "_spec": _speculative}
 VARIANTS["base_ns3"] = {"noslip_iterations": 3}
 VARIANTS["imp100_ns0"] = {"noslip_iterations": 0, "impratio": 100.0}
 VARIANTS["imp30_ns0"] = {"noslip_iterations": 0, "impratio": 30.0}
