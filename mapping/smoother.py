@@ -295,11 +295,11 @@ def deattenuate(shapes: np.ndarray, rate: float, gain: float, tau_s: float) -> n
     -------
     (T, U, 12, 3) float
     """
-    from scipy.signal import lfilter
-
     shapes = np.asarray(shapes, dtype=float)
     if gain == 1.0 or len(shapes) == 0:
         return shapes
+    from scipy.signal import lfilter  # here: its import costs ~1.8 s, paid only where a gain is set
+
     a = min(1.0, 1.0 / (tau_s * rate))
     m = lfilter([a], [1.0, a - 1.0], shapes, axis=0, zi=(1.0 - a) * shapes[:1])[0]
     return m + gain * (shapes - m)
@@ -1099,14 +1099,10 @@ class _SegmentedISAM2:
         g.push_back(graph)
         v.insert(values)
         good = self.good
-        for k in self._missing(graph, values, set()):
-            cov = None
-            if not failed and k in self.keys:
-                try:
-                    cov = self.isam.marginalCovariance(k)
-                except (RuntimeError, IndexError):  # not (yet) in iSAM2's tree: re-entered with its default prior
-                    logger.debug("no marginal covariance for key %s; its default prior is used", k)
-            self._reenter(g, v, k, cov)
+        missing = self._missing(graph, values, set())
+        covs = {} if failed else self._marginals([k for k in missing if k in self.keys])
+        for k in missing:
+            self._reenter(g, v, k, covs.get(k))
         for k in good.keys():
             self.frozen[k] = self._get(good, k)
         self.isam = gtsam.ISAM2(self.params)
@@ -1120,6 +1116,29 @@ class _SegmentedISAM2:
             raise SmootherError(f"smoother: iSAM2 failed at keyframe {j} in a fresh segment "
                                f"({str(exc).strip().splitlines()[0]}): the factor graph is degenerate") from None
         self._solved(v)
+
+    def _marginals(self, keys: list) -> dict:
+        """Marginal covariances of ``keys`` of the current segment: key -> (d, d) array.
+
+        One joint query: its diagonal blocks are the single marginals (equal to ~1e-9 mm in the
+        demo crawl's result), in 6.2 instead of 7.7 s over that crawl's 32 segment starts (26 keys
+        each).  Where the joint query fails (a key not yet in the tree), per key; a key without one
+        is re-entered with its default prior.
+        """
+        if not keys:
+            return {}
+        try:
+            joint = self.isam.jointMarginalCovariance(keys)
+            return {k: joint.at(k, k) for k in keys}
+        except (RuntimeError, IndexError):
+            pass
+        out = {}
+        for k in keys:
+            try:
+                out[k] = self.isam.marginalCovariance(k)
+            except (RuntimeError, IndexError):  # not (yet) in iSAM2's tree: re-entered with its default prior
+                logger.debug("no marginal covariance for key %s; its default prior is used", k)
+        return out
 
     def refine(self) -> None:
         """One more relinearisation pass over the current segment (kept only if it succeeds)."""
