@@ -78,6 +78,20 @@ def _euler(spec):
 # explicit) instead of implicitfast; fewer noslip iterations
 VARIANTS["euler"] = {"_spec": _euler}
 VARIANTS["base_ns2"] = {"noslip_iterations": 2}
+VARIANTS["base_ns3"] = {"noslip_iterations": 3}
+VARIANTS["imp100_ns0"] = {"noslip_iterations": 0, "impratio": 100.0}
+VARIANTS["imp30_ns0"] = {"noslip_iterations": 0, "impratio": 30.0}
+VARIANTS["dt5_ns0"] = {"timestep": 0.005, "noslip_iterations": 0}
+VARIANTS["base_ns0"] = {"noslip_iterations": 0}
+for _mm in (0.1, 0.2, 0.5):
+    VARIANTS[f"dt5_m{_mm}"] = {"timestep": 0.005, "contact_margin": _mm / 1000}
+    VARIANTS[f"dt4_m{_mm}"] = {"timestep": 0.004, "control_dt": 0.004, "contact_margin": _mm / 1000}
+    VARIANTS[f"base_m{_mm}"] = {"contact_margin": _mm / 1000}
+VARIANTS["dt5_imp"] = scaled(0.005, 0.005)
+VARIANTS["dt4_imp"] = scaled(0.004, 0.004)
+VARIANTS["dt333_imp"] = scaled(0.01 / 3, 0.02 / 3)
+VARIANTS["dt5_imp_ns3"] = scaled(0.005, 0.005, noslip_iterations=3)
+VARIANTS["dt5_impj"] = {**scaled(0.005, 0.005), "contact_solimp": RobotConfig().contact_solimp}
 
 
 def _discrete(spec):
@@ -97,20 +111,6 @@ def _speculative(spec):
 # speculative contacts (MuJoCo 4.1): swept collision for geoms that move more than their thickness per step
 for _b in ("base", "dt4", "dt5"):
     VARIANTS[_b + "_spec"] = {**VARIANTS[_b], "_spec": _speculative}
-VARIANTS["base_ns3"] = {"noslip_iterations": 3}
-VARIANTS["imp100_ns0"] = {"noslip_iterations": 0, "impratio": 100.0}
-VARIANTS["imp30_ns0"] = {"noslip_iterations": 0, "impratio": 30.0}
-VARIANTS["dt5_ns0"] = {"timestep": 0.005, "noslip_iterations": 0}
-VARIANTS["base_ns0"] = {"noslip_iterations": 0}
-for _mm in (0.1, 0.2, 0.5):
-    VARIANTS[f"dt5_m{_mm}"] = {"timestep": 0.005, "contact_margin": _mm / 1000}
-    VARIANTS[f"dt4_m{_mm}"] = {"timestep": 0.004, "control_dt": 0.004, "contact_margin": _mm / 1000}
-    VARIANTS[f"base_m{_mm}"] = {"contact_margin": _mm / 1000}
-VARIANTS["dt5_imp"] = scaled(0.005, 0.005)
-VARIANTS["dt4_imp"] = scaled(0.004, 0.004)
-VARIANTS["dt333_imp"] = scaled(0.01 / 3, 0.02 / 3)
-VARIANTS["dt5_imp_ns3"] = scaled(0.005, 0.005, noslip_iterations=3)
-VARIANTS["dt5_impj"] = {**scaled(0.005, 0.005), "contact_solimp": RobotConfig().contact_solimp}
 
 
 def gaps(m, d, eq):

@@ -1120,10 +1120,10 @@ class _SegmentedISAM2:
     def _marginals(self, keys: list) -> dict:
         """Marginal covariances of ``keys`` of the current segment: key -> (d, d) array.
 
-        One joint query: its diagonal blocks are the single marginals (equal to ~1e-9 mm in the
-        demo crawl's result), in 6.2 instead of 7.7 s over that crawl's 32 segment starts (26 keys
-        each).  Where the joint query fails (a key not yet in the tree), per key; a key without one
-        is re-entered with its default prior.
+        One joint query: its diagonal blocks are the single marginals (the demo crawl's result
+        equal to 3e-9 mm), in 6.2 instead of 7.7 s over that crawl's 32 segment starts (26 keys on
+        average).  Where the joint query fails (a key not yet in the tree), per key; a key without
+        one is re-entered with its default prior.
         """
         if not keys:
             return {}
