@@ -20,17 +20,12 @@ from pathlib import Path
 import numpy as np
 
 
-def summary(values) -> dict:
-    """Median, its 95 % bootstrap interval, mean, sd (ddof 1) and worst (largest) of ``values``."""
-    from mapping.benchmark import median_interval
-
-    v = np.asarray(values, dtype=float)
-    return {"median": float(np.median(v)), "median_ci95": median_interval(v), "mean": float(v.mean()),
-            "sd": float(v.std(ddof=1)) if len(v) > 1 else 0.0, "worst": float(v.max()), "n": int(len(v))}
-
-
 def main(argv=None) -> dict:
+    from mapping.benchmark import summarise
     from mapping.metrics import drift_percent, path_length
+
+    def summary(values) -> dict:  # larger drift (and path) counts as "worst"
+        return summarise(values, higher_is_better=False)
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("bench", type=Path, help="a benchmark output folder (with runs/*/trajectory.npz)")
