@@ -2,7 +2,7 @@
 
 For each recorded episode (``mapping explore``'s ``OUT/episode`` or a benchmark's ``runs/*/episode``)
 the headline smoother runs without and with the map factors (learned contact, learned pad model,
-IMU tilt), on the true shapes and on the shipped recogniser's.  Every 5 s window of the crawl is a
+preintegrated IMU chain with the recorded IMU model, as the headline), on the true shapes and on the shipped recogniser's.  Every 5 s window of the crawl is a
 *bend* where the true centre-line's curvature at the robot exceeds ``--bend`` (1/m), else a
 *straight*.  Per window, the growth of the estimate's error is split into
 
@@ -72,6 +72,7 @@ def main(argv=None) -> dict:
     from mapping import smoother as SM
     from mapping.contact_detect import detect_episode, load_default_detector
     from mapping.motion import predict_pads
+    from simdata.sensors import ImuModel
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data", nargs="+", type=Path, help="recorded episode datasets")
@@ -96,6 +97,7 @@ def main(argv=None) -> dict:
         truth, axis_true = centroid(rec["nodes"]), body_axis(rec["nodes"])
         contact = detect_episode(load_default_detector(), rec)
         imu = dict(gyro=rec["imu_gyro"], accel=rec["imu_accel"])
+        imu_model = ImuModel(**rec["imu_model"]) if rec["imu_model"] else None
         pads = {s: predict_pads(rec["readings"], rec["valves"], SM.keyframes(T, rate), **imu, shapes=s, models=models)
                 for s in ("true", "recognised")}
         est_shapes, est_sigma = X.recognise(recognizer, rec["readings"], rec["valves"])
@@ -103,7 +105,7 @@ def main(argv=None) -> dict:
             for map_factors in (False, True):
                 cfg = SM.SmootherConfig(pad_reach=X.EFFECTIVE_PAD_REACH, map_factors=map_factors)
                 odo = SM.smooth(shapes, contact, rec["R"][0], rec["t"][0], rate, pads=pads[shapes_name], node_sigma=sigma,
-                                config=cfg, **imu)
+                                imu_model=imu_model, config=cfg, **imu)
                 w = window_rates(rec["world"], centroid(odo.nodes), truth, body_axis(odo.nodes), axis_true, rate,
                                  args.window, args.bend)
                 rows.setdefault((shapes_name, map_factors), []).extend(w)

@@ -2,7 +2,7 @@
 
 Times, on one recorded episode (``--data DIR``, a dataset such as ``OUT/episode`` of ``mapping
 explore``; without it a cave crawl is recorded first, not timed): the streaming recogniser, the
-contact detector, the learned pad model, the smoother (learned grip, IMU tilt: the headline's
+contact detector, the learned pad model, the smoother (learned grip, preintegrated IMU chain, map factors: the headline's
 odometry), the contact surface, Poisson and tube reconstruction and scoring, and prints seconds
 per metre of progress along the centre-line.  The ablation rows of ``metrics.json`` are not
 included (each is one more smoother run and one more score).
@@ -63,7 +63,7 @@ def main(argv=None) -> dict:
     imu = (rec["imu_gyro"], rec["imu_accel"])
     pads = timed("pad_model", lambda: predict_pads(rec["readings"], rec["valves"], idx, *imu, shapes="recognised"))
     imu_model = ImuModel(**rec["imu_model"]) if rec["imu_model"] else None
-    cfg = SM.SmootherConfig(pad_reach=X.EFFECTIVE_PAD_REACH)  # the headline's: tilt and map factors, no gyro
+    cfg = SM.SmootherConfig(pad_reach=X.EFFECTIVE_PAD_REACH)  # the headline's: IMU chain and map factors, no gyro
     odo = timed("smoother", lambda: SM.smooth(shapes, p, rec["R"][0], rec["t"][0], rate, gyro=imu[0], accel=imu[1],
                                               imu_model=imu_model, pads=pads, node_sigma=node_sigma, config=cfg))
     reach = np.minimum(C.node_reach(rec["bumper_config"]), X.EFFECTIVE_PAD_REACH)

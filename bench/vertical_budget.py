@@ -67,16 +67,44 @@ def gait(diameter: float, period: float, delay: float, duration: float, variants
         sim = Simulation(_pipe(diameter), TravellingWave(cfg.n_units, period, delay, reverse=True), cfg, start_s=0.0,
                          sanity=False)  # report the forces rather than stop at the guard's bound
         p, n, peak = [0.0], [], 0.0
+        grip_cmd, touch = [], []  # per 0.1 s: Pattern 1 commanded, unit pressed (> 0.5 N)
         while sim.time < duration - 1e-9:
             sim.advance(0.1)
             p.append(1000 * (sim.progress() - sim.start_progress))
             f = _wall_force(sim)
             n.append(f.sum())
             peak = max(peak, float(f.max()))
+            grip_cmd.append(sim.robot.valves[:, 0] > 0.5)
+            touch.append(f > 0.5)
         p = np.array(p)
         back = float(np.max(np.maximum.accumulate(p) - p))
+        g, c = np.array(grip_cmd), np.array(touch)
+        # where the robot loses height: in the 0.5 s after a unit's grip is released, or elsewhere
+        release = np.zeros(len(g), bool)
+        for k in np.flatnonzero((g[:-1] & ~g[1:]).any(axis=1)) + 1:
+            release[k:k + 5] = True
+        step = np.diff(p)
+        lost_release = float(-np.minimum(step[release], 0).sum())
+        lost_other = float(-np.minimum(step[~release], 0).sum())
+        # commanded grips that never pressed the wall (a unit hanging on its neighbours)
+        missed = total = 0
+        for u in range(g.shape[1]):
+            k = 0
+            while k < len(g):
+                if g[k, u] and (k == 0 or not g[k - 1, u]):
+                    e = k
+                    while e < len(g) and g[e, u]:
+                        e += 1
+                    if e - k >= 8:  # a whole grip (>= 0.8 s) seen
+                        total += 1
+                        missed += int(not c[k:e, u].any())
+                    k = e
+                else:
+                    k += 1
         print(f"{name:24s} progress {p[-1]:7.1f} mm (max {p.max():6.1f}, worst back-slide {back:6.1f}); "
-              f"summed wall N mean {np.mean(n):5.2f} min {np.min(n):5.2f} N; most on one unit {peak:5.1f} N", flush=True)
+              f"summed wall N mean {np.mean(n):5.2f} min {np.min(n):5.2f} N; most on one unit {peak:5.1f} N; "
+              f"height lost within 0.5 s of a release {lost_release:6.1f} mm, elsewhere {lost_other:6.1f} mm; "
+              f"grips that never pressed the wall {missed} of {total}", flush=True)
 
 
 def main() -> None:

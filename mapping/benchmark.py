@@ -155,6 +155,7 @@ def _run_one(cfg: dict, out: str) -> dict:
 
     path = Path(out) / "metrics.json"
     if path.is_file():
+        _check_same_settings(Path(out) / "config.json", ExploreConfig(**cfg).to_dict(), "run")
         try:
             return json.loads(path.read_text())
         except (OSError, ValueError):
@@ -163,6 +164,28 @@ def _run_one(cfg: dict, out: str) -> dict:
         return explore(ExploreConfig(**cfg), out)
     except SimulationDiverged as exc:  # includes PlacementError: no safe start in this world
         return {"skipped": str(exc)}
+
+
+def _check_same_settings(path: Path, wanted: dict, what: str, ignore: tuple = ()) -> None:
+    """Refuse to resume into ``path``'s folder when its saved settings differ from ``wanted``.
+
+    A resumed benchmark reuses every finished run, so results of other settings (another
+    ``--max-time``, say) would be aggregated under the new ones.  Keys in ``ignore`` may differ.
+    """
+    if not path.is_file():
+        return
+    try:
+        saved = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ExploreError(f"{path}: unreadable {what} settings ({exc}); use another --out") from None
+    if not isinstance(saved, dict):
+        raise ExploreError(f"{path}: not a settings object; use another --out")
+    norm = lambda v: list(v) if isinstance(v, tuple) else v  # noqa: E731 (JSON has no tuples)
+    diff = sorted(k for k in set(saved) | set(wanted)
+                  if k not in ignore and norm(saved.get(k)) != norm(wanted.get(k)))
+    if diff:
+        shown = ", ".join(f"{k} {saved.get(k)!r} -> {norm(wanted.get(k))!r}" for k in diff)
+        raise ExploreError(f"{path.parent} holds a {what} with other settings ({shown}); use another --out")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -212,6 +235,8 @@ def benchmark(config: BenchmarkConfig, out, workers: int = 1, backend: str = "lo
     if not (isinstance(workers, int) and 1 <= workers <= 256):
         raise ExploreError(f"workers must be 1-256, got {workers!r}")
     out = Path(out)
+    # before writing anything; more or fewer worlds and seeds may join (each run is checked on its own)
+    _check_same_settings(out / "config.json", dataclasses.asdict(config), "benchmark", ignore=("worlds", "seeds"))
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "config.json", dataclasses.asdict(config))
     jobs = {(w, s): (dataclasses.asdict(config.explore_config(w, s)), str(out / "runs" / f"{w}-{s}"))

@@ -8,8 +8,11 @@ Stages (each also run on oracle inputs, so an error can be attributed to one of 
    through the default sensor model (``simdata.sensors``) at 50 Hz.
 2. **Recognition** (``recog``): the streaming recogniser turns each frame's readings and valve
    commands into the five unit shapes.
-3. **Odometry** (:mod:`mapping.odometry`): gripping units are assumed not to slip; poses are
-   chained through the joint triangles from the known start pose.
+3. **Odometry** (:mod:`mapping.smoother`, the default; :mod:`mapping.odometry` for the old
+   chaining): a learned contact detector gives each unit's anchoring probability, and a GTSAM
+   iSAM2 smoother fuses the joint triangles of the recognised shapes, robust pad factors with a
+   learned pad-slip model, the preintegrated IMU and follow-the-leader map factors (a second
+   pass), from the known start pose.
 4. **Contact surface** (:mod:`mapping.contacts`): the waist nodes of gripping units, pushed out by
    the bumper reach, one point per node and grip episode, normals toward the body axis.
 5. **Reconstruction** (:mod:`mapping.reconstruct`): Poisson surface (headline) and a swept tube.

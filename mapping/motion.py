@@ -148,7 +148,9 @@ class MotionModel:
         import torch
 
         self.config = config
-        self.net = _net(config)
+        with torch.random.fork_rng(devices=[]):  # the initial weights (replaced by ``state``) leave torch's global stream alone
+            torch.manual_seed(0)
+            self.net = _net(config)
         if state is not None:
             self.net.load_state_dict(state)
         self.net.eval()

@@ -82,8 +82,11 @@ class SmootherConfig:
     """Noise figures and schedule of :func:`smooth` (SI: m, rad, s).
 
     The values were set on development crawls in worlds that are never scored (``bench/
-    smoother_dev.py``: the explore cave and pipe of seed 100 and training-dataset episodes),
-    never on a benchmark world.
+    dev_crawls.py`` and ``bench/dev_drift.py``: the caves and pipes of seeds 100-115, training-dataset
+    episodes and the fall crawls of seeds 212, 220 and 224).  A few candidates that passed there were
+    then run on the benchmark's caves and pipes of seeds 0-9 and kept or dropped by that run (the
+    sigma scale below, the shape gain, the pad models), so those seeds are validation worlds; the
+    test worlds, never used for a choice, are seeds 10-19 (README, "Mapping by touch").
     """
 
     keyframe_rate: float = 10.0

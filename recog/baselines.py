@@ -275,7 +275,7 @@ class MLPBaseline(ShapeModel):
     kind = "mlp"
 
     def __init__(self, config: ModelConfig | None = None, normalizer: Normalizer | None = None,
-                 seed: int | None = None):
+                 seed: int | None = 0):
         super().__init__(config, normalizer)
         c = self.config
         layers: list[nn.Module] = []

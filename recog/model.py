@@ -482,13 +482,14 @@ class ShapeLSTM(ShapeModel):
         :meth:`ShapeModel.set_normalizer`).
     seed : int, optional
         Seed of the weight initialisation (drawn from a private generator state; the global torch
-        RNG is left as it was).  None uses the global RNG.
+        RNG is left as it was); 0 by default, so two models built alike are alike.  None draws from
+        torch's global RNG (explicitly asked for).
     """
 
     kind = "lstm"
 
     def __init__(self, config: ModelConfig | None = None, normalizer: Normalizer | None = None,
-                 seed: int | None = None):
+                 seed: int | None = 0):
         super().__init__(config, normalizer)
         c = self.config
         with _seeded(seed):
@@ -646,7 +647,15 @@ def _check_step_inputs(readings, valves, n_units: int) -> tuple[np.ndarray, np.n
         raise ValueError(f"readings must have shape ({n_units}, {N_READINGS}), got {r.shape}")
     if v.shape != (n_units, N_VALVES):
         raise ValueError(f"valves must have shape ({n_units}, {N_VALVES}), got {v.shape}")
+    _check_finite(r, v)
     return r, v
+
+
+def _check_finite(r: np.ndarray, v: np.ndarray) -> None:
+    # one NaN would poison the recurrent state for every later step: refuse it at the door
+    if not (np.isfinite(r).all() and np.isfinite(v).all()):
+        what = "readings" if not np.isfinite(r).all() else "valves"
+        raise ValueError(f"{what} contain NaN or infinite values (a dropped sample must be filled, not passed on)")
 
 
 def _check_sequence_inputs(readings, valves, n_units: int) -> tuple[np.ndarray, np.ndarray]:
@@ -656,6 +665,7 @@ def _check_sequence_inputs(readings, valves, n_units: int) -> tuple[np.ndarray, 
         raise ValueError(f"readings must have shape (T, {n_units}, {N_READINGS}), got {r.shape}")
     if v.shape != r.shape[:2] + (N_VALVES,):
         raise ValueError(f"valves must have shape {r.shape[:2] + (N_VALVES,)}, got {v.shape}")
+    _check_finite(r, v)
     return r, v
 
 
@@ -931,7 +941,7 @@ def load_model(path_dir) -> tuple[ShapeModel, dict[str, Any]]:
     except Exception as exc:  # safetensors raises its own error types for malformed files
         raise ModelError(f"{w_path}: not a readable safetensors file ({_one_line(exc)})") from None
 
-    model = cls(config)
+    model = cls(config, seed=0)  # the initial weights are replaced below; seeded so torch's global stream is left alone
     expected = model.state_dict()
     missing = sorted(set(expected) - set(tensors))
     unexpected = sorted(set(tensors) - set(expected))

@@ -58,7 +58,7 @@ class ShapeTCN(ShapeModel):
     kind = "tcn"
 
     def __init__(self, config: ModelConfig | None = None, normalizer: Normalizer | None = None,
-                 seed: int | None = None):
+                 seed: int | None = 0):
         super().__init__(config, normalizer)
         c = self.config
         if c.levels < 1:

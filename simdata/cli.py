@@ -90,9 +90,12 @@ def _generate(args) -> int:
         bar.set_postfix_str(f"{frames[0] / config.rate:.0f} sim-s")
         bar.update()
 
+    from .sim import SimulationDiverged
+    from .worlds import WorldError
+
     try:
         info = generate_dataset(args.out, config, workers=args.workers, backend=args.backend, progress=progress)
-    except (ConfigError, DatasetError) as exc:
+    except (ConfigError, DatasetError, SimulationDiverged, WorldError) as exc:  # finished episodes stay on disk
         bar.close()
         print(f"simdata generate: error: {exc}", file=sys.stderr)
         return 2

@@ -93,8 +93,9 @@ def add_arguments(parser: argparse.ArgumentParser, cls, exclude: tuple = (), hel
         kind = hints.get(f.name)
         if kind is bool or isinstance(default, bool):
             extra = {"default": None} if unset else {}
-            if default:
-                parser.add_argument(_flag("no_" + f.name), dest=f.name, action="store_false", help=text, **extra)
+            if default:  # the flag turns it off: say so, not what the field does when on
+                off = f"do not {text[0].lower()}{text[1:]} (on by default)" if text else "(on by default)"
+                parser.add_argument(_flag("no_" + f.name), dest=f.name, action="store_false", help=off, **extra)
             else:
                 parser.add_argument(_flag(f.name), dest=f.name, action="store_true", help=text, **extra)
             continue

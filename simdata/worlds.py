@@ -50,6 +50,8 @@ wall_geom_ids(model, prefix=WALL_PREFIX) -> (k,) int
     Ids of the compiled geoms whose names start with ``prefix``.
 make_walls, make_channel, make_bend, make_vertical, make_pipe, make_cave
     The factories themselves.
+WorldError
+    Raised where a world's parameters admit no valid geometry.
 WALL_PREFIX, FLOOR_NAME, WALL_CLASS, WALL_GROUP, TILE_THICKNESS, DEFAULT_FRICTION,
 DEFAULT_SOLREF, DEFAULT_SOLIMP, DEFAULT_START_S, WORLDS_VERSION
     Constants.
@@ -109,6 +111,12 @@ DEFAULT_SOLIMP = (0.9, 0.95, 0.001)
 """Wall contact solimp."""
 DEFAULT_START_S = 0.05
 """Default arc length of :meth:`World.start_pose`, m (50 mm inside the entrance)."""
+
+
+
+class WorldError(RuntimeError):
+    """A world's parameters admit no valid geometry (e.g. no self-avoiding centre-line)."""
+
 
 _UP = np.array([0.0, 0.0, 1.0])
 _DEFAULT_RGBA = (0.62, 0.60, 0.56, 0.35)
@@ -1283,7 +1291,7 @@ def make_pipe(seed: int = 0, *, length: float = 2.0, lead_in: float = 0.75, star
             break
         logger.debug("pipe seed %d: attempt %d self-intersects, redrawing", seed, attempt)
     else:
-        raise RuntimeError(f"pipe seed {seed}: no self-avoiding chain in {_MAX_TRIES} attempts")
+        raise WorldError(f"pipe seed {seed}: no self-avoiding chain in {_MAX_TRIES} attempts")
     normals, binormals = _rmf(pts, tangents, _initial_normal(tangents[0]))
     rings = np.repeat(rad[:, None], n_around, axis=1)
     return _assemble_tube("pipe", params, seed, s, pts, tangents, normals, binormals, rings, None)
@@ -1387,7 +1395,7 @@ def make_cave(seed: int = 0, *, length: float = 2.0, lead_in: float = 0.75, min_
             break
         logger.debug("cave seed %d: attempt %d self-intersects, redrawing", seed, attempt)
     else:
-        raise RuntimeError(f"cave seed {seed}: no self-avoiding centre-line in {_MAX_TRIES} attempts")
+        raise WorldError(f"cave seed {seed}: no self-avoiding centre-line in {_MAX_TRIES} attempts")
     normals, binormals = _rmf(pts, tangents, _initial_normal(tangents[0]))
     th = 2.0 * np.pi * np.arange(n_around) / n_around
     up = _unit(_UP - (tangents @ _UP)[:, None] * tangents)

@@ -120,7 +120,7 @@ def test_run_and_report_fail_in_one_line_on_corrupt_files(tmp_path, tiny_model, 
     assert len(err.splitlines()) == 1 and "metrics.json" in err
 
 
-def test_tiny_benchmark_aggregates_and_resumes(tmp_path, tiny_model):
+def test_tiny_benchmark_aggregates_and_resumes(tmp_path, tiny_model, capsys):
     args = ["benchmark", "--worlds", "pipe", "--seeds", "0-1", "--length", "1.5", "--travel", "0.05",
             "--max-time", "3", "--model", str(tiny_model), "--out", str(tmp_path / "b"), "--no-progress"]
     assert mapping_main(args) == 0
@@ -143,6 +143,19 @@ def test_tiny_benchmark_aggregates_and_resumes(tmp_path, tiny_model):
     assert (tmp_path / "b" / "runs" / "pipe-0" / "metrics.json").stat().st_mtime_ns == kept
     assert (tmp_path / "b" / "benchmark.json").read_bytes() == first
     assert (tmp_path / "b" / "report.html").stat().st_size > 1000
+    # resuming with other settings would aggregate the old runs under them: refused, nothing rewritten
+    config = (tmp_path / "b" / "config.json").read_bytes()
+    other = [a if a != "3" else "4" for a in args]  # --max-time 4
+    assert mapping_main(other) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "other settings" in err and "max_time" in err
+    assert (tmp_path / "b" / "config.json").read_bytes() == config
+    assert (tmp_path / "b" / "benchmark.json").read_bytes() == first
+    # a finished run whose own settings differ is refused too
+    run_cfg = tmp_path / "b" / "runs" / "pipe-0" / "config.json"
+    run_cfg.write_text(run_cfg.read_text().replace('"max_time": 3.0', '"max_time": 9.0'))
+    assert mapping_main(args) == 2
+    assert "pipe-0 holds a run with other settings" in capsys.readouterr().err
 
 
 def test_median_interval_is_seeded_and_covers_the_median():

@@ -33,3 +33,33 @@ def test_short_runs_write_json_plots_and_video(tmp_path):
 
     written = locomotion_figures(doc, tmp_path)
     assert all(p.stat().st_size > 5_000 for p in written) and len(written) == 3
+
+
+def test_vertical_pipe_grip_holds_still_and_the_gait_climbs_without_gravity():
+    """The measured budget of the vertical climb (``docs/robot.md``, "Vertical climb").
+
+    The paper's climb (210 mm pipe, six pads, ΔT 1.0 s, Δt 0.2 s) is not reproduced: the robot
+    loses its height at the hand-overs.  What the note rests on is pinned here: all five units on
+    Pattern 1 squeeze the wall with far more friction than the robot weighs and hold it still
+    against gravity, and the same gait climbs the pipe once gravity is off.
+    """
+    import numpy as np
+
+    from simdata import worlds
+    from simdata.gait import TravellingWave
+    from simdata.robot import GRAVITY, VERTICAL_BUMPERS, RobotConfig
+    from simdata.sim import Simulation
+
+    pipe = worlds.make_world("vertical", diameter=0.21, length=1.2)
+    cfg = RobotConfig(bumper_nodes=VERTICAL_BUMPERS)
+    grip = np.tile([1.0, 0.0], (cfg.n_units, 1))
+    hold = Simulation(pipe, lambda t: grip, cfg, start_s=0.0)
+    z0 = hold.centroid()[2]
+    hold.advance(2.0)
+    squeeze = hold.contact_truth()["unit_force"]
+    assert cfg.bumper_friction * squeeze.sum() > 2.0 * GRAVITY * cfg.total_mass  # measured 17.6 N vs 3.9 N
+    assert abs(hold.centroid()[2] - z0) < 3e-3  # measured -0.5 mm in 2 s
+    free = Simulation(pipe, TravellingWave(cfg.n_units, 1.0, 0.2, reverse=True),
+                      RobotConfig(bumper_nodes=VERTICAL_BUMPERS, gravity=False), start_s=0.0)
+    free.advance(5.0)
+    assert free.progress() - free.start_progress > 0.03  # measured +164 mm in 15 s

@@ -158,6 +158,18 @@ def test_recognizer_checks_shapes():
         rec.step(np.full((5, 24), 0.08), np.zeros((5, 3)))
     with pytest.raises(ValueError, match="valves"):
         rec.predict(np.full((3, 5, 24), 0.08), np.zeros((2, 5, 2)))
+    # a NaN reading is refused before it reaches the recurrent state: the stream goes on unharmed
+    r, v = np.full((5, 24), 0.08), np.zeros((5, 2))
+    first = rec.step(r, v)
+    bad = r.copy()
+    bad[2, 7] = np.nan
+    with pytest.raises(ValueError, match="readings contain NaN"):
+        rec.step(bad, v)
+    with pytest.raises(ValueError, match="valves contain NaN"):
+        rec.predict(np.full((3, 5, 24), 0.08), np.full((3, 5, 2), np.inf))
+    second = rec.step(r, v)
+    rec.reset()
+    np.testing.assert_array_equal(np.stack([rec.step(r, v), rec.step(r, v)]), np.stack([first, second]))
 
 
 def test_tiny_overfit_lowers_loss(data):

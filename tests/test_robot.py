@@ -117,7 +117,7 @@ def test_bad_config_is_rejected():
 
 
 def test_imu_reads_gravity_and_a_known_rotation():
-    """MuJoCo's gyro/accelerometer at each unit's IMU site, through the default IMU model."""
+    """Each unit's IMU signals (from the IMU strut's joint state, ``Robot.imu``), through the default IMU model."""
     import mujoco
 
     from simdata.robot import make_robot

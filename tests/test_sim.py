@@ -142,7 +142,7 @@ def test_struts_do_not_spin_about_their_axes():
 
 @pytest.mark.parametrize("name", sorted(worlds.WORLDS))
 def test_placement_is_clear_of_the_walls_over_seeds_and_starts(name, monkeypatch):
-    """Every start the generator can draw: the settled robot is placed clear, or the start is refused."""
+    """Each start the generator can draw, tried alone: the settled robot is placed clear, or refused."""
     from simdata import sim as sim_mod
 
     seen = []
@@ -155,23 +155,47 @@ def test_placement_is_clear_of_the_walls_over_seeds_and_starts(name, monkeypatch
 
     monkeypatch.setattr(sim_mod.Simulation, "_choose_start", spy)
     rng = np.random.default_rng(3)
-    for seed in (1, 2):
+    placed = refused = 0
+    for seed in (1, 2, 3):
         world = worlds.make_world(name, seed=seed)
         hi = max(worlds.DEFAULT_START_S, world.length - 0.9)
-        starts = list(rng.uniform(worlds.DEFAULT_START_S, hi, size=8))
-        try:
-            sim = Simulation(world, lambda t: np.zeros((5, 2)), settle=1.0, start_s=starts)
-        except sim_mod.PlacementError:
-            continue
-        assert sim.start_s in [round(s, 12) for s in starts] or any(abs(sim.start_s - s) < 1e-9 for s in starts)
-        pen, force = sim.sanity_figures()
-        assert pen < 1.5e-3 and force.max() < sim_mod.MAX_UNIT_FORCE
-    assert seen, "no start fitted in any seed"
+        for s in rng.uniform(worlds.DEFAULT_START_S, hi, size=3):
+            try:  # one candidate per Simulation, so every drawn start is judged, not only the first that fits
+                sim = Simulation(world, lambda t: np.zeros((5, 2)), settle=0.5, start_s=float(s))
+            except sim_mod.PlacementError as exc:
+                assert "no safe start" in str(exc) and f"seed {seed}" in str(exc)
+                refused += 1
+                continue
+            placed += 1
+            pen, force = sim.sanity_figures()
+            assert pen < 1.5e-3 and force.max() < sim_mod.MAX_UNIT_FORCE, (seed, s)
+    assert placed >= 1, f"none of 9 starts fitted ({refused} refused)"  # caves: 2 of these 9 fit
+    assert len(seen) == placed
     for gap, squeeze, kind in seen:
         if squeeze:  # only box walls narrower than the settled robot, never tiles
             assert kind == "open" and gap > -sim_mod.MAX_SQUEEZE
         else:
             assert gap >= sim_mod.PLACEMENT_CLEARANCE
+
+
+@pytest.mark.parametrize("name,seed", [("cave", 0), ("pipe", 5)])
+def test_crawl_contacts_lie_on_the_truth_mesh(name, seed):
+    """The worlds contract with the project's own physics (3.33 ms, noslip, sleep, refsafe off, six pads)."""
+    import trimesh
+
+    from simdata.robot import VERTICAL_BUMPERS
+
+    world = worlds.make_world(name, seed=seed)
+    sim = Simulation(world, WAVE, RobotConfig(bumper_nodes=VERTICAL_BUMPERS), settle=0.5)
+    truth = world.truth_mesh(include_floor=True)
+    pos = []
+    for _ in range(10):
+        sim.advance(0.1)
+        pos.append(sim.contacts()["pos"])
+    pos = np.concatenate(pos)
+    assert len(pos) > 20  # the pads press the walls
+    _, dist, _ = trimesh.proximity.closest_point(truth, pos)
+    assert dist.max() < 0.5e-3  # measured 0.18 mm in the cave: half the penetration
 
 
 def test_start_inside_a_bend_is_redrawn_not_jammed(caplog):

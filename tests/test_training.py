@@ -393,6 +393,12 @@ def test_evaluation_writes_metrics_and_plots(tiny, lstm_run, mlp_run, tmp_path):
     assert set(on_disk["vs_sensor"]) == {"recorded", "clean", "default", "harsh"}
     assert set(on_disk["per_world"]) == {"pipe"} and len(on_disk["per_node"]) == 12
     assert {"with_slack", "without_slack", "by_count", "fraction_unit_frames_with_slack"} <= set(on_disk["slack"])
+    # slack is counted from the dataset's TRUE lengths (the readings would count another share)
+    from training.data import load_split
+    from training.evaluate import slack_counts
+
+    true_len = load_split(tiny, "test", with_lengths=True).lengths
+    assert on_disk["slack"]["fraction_threads_slack"] == pytest.approx(float(slack_counts(true_len).sum()) / true_len.size)
     assert on_disk["over_time"]["frames"][0] == 25 and on_disk["mlp_source"] == "given"
     assert set(on_disk["targets"]) and set(on_disk["improvement"]) >= {"overall", "with_slack"}
     for name in ("error_cdf", "per_node", "per_world", "over_time", "vs_slack", "vs_sensor"):
@@ -580,3 +586,19 @@ def test_readings_at_level_takes_a_named_level_or_a_sensor_model(tiny):
     assert np.array_equal(drift_only, readings_at_level(sp, SensorModel(noise=0.0, hysteresis=0.0, bits=0), 25.0, 0))
     assert not np.array_equal(readings_at_level(sp, "default", 25.0, 0), readings_at_level(sp, "default", 25.0, 1))
     assert "default" in SENSOR_LEVELS
+
+
+def test_slack_is_classified_from_true_lengths_not_readings():
+    """A taut thread 0.3 mm above l0 reads within 0.5 mm of l0 under noise; it is not slack."""
+    from simdata.params import GEOMETRY
+    from training.evaluate import slack_counts
+
+    l0 = GEOMETRY.natural_length
+    lengths = np.full((4, 2, 24), l0 + 0.0003)  # every thread just taut
+    lengths[1, 0, :3] = l0 - 0.002  # three slack threads in one unit-frame
+    lengths[2, 1, 5] = l0  # exactly at the natural length: slack (no tension)
+    counts = slack_counts(lengths)
+    assert counts.shape == (4, 2)
+    assert counts.tolist() == [[0, 0], [3, 0], [0, 1], [0, 0]]
+    noisy = lengths + np.random.default_rng(0).normal(0.0, 0.0003, lengths.shape)
+    assert (np.abs(noisy - l0) < 0.0005).mean() > 0.5  # what a reading rule would have called slack
