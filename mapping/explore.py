@@ -112,6 +112,17 @@ class ExploreConfig:
         _check_choice("sensors", self.sensors, SENSOR_SETS)
         if self.model is not None and not Path(self.model).exists():
             raise ExploreError(f"{self.model}: model not found")
+        from simdata.gait import TravellingWave
+        from simdata.record import check_rate
+        from simdata.robot import RobotConfig
+        from simdata.sensors import SENSOR_LEVELS
+
+        _check_choice("sensor", self.sensor, tuple(SENSOR_LEVELS))
+        try:  # checked here, before ``explore`` writes anything into its folder
+            check_rate(self.rate, RobotConfig().control_dt)
+            TravellingWave(RobotConfig().n_units, self.period, self.delay)
+        except ValueError as exc:
+            raise ExploreError(str(exc)) from None
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

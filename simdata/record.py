@@ -51,6 +51,16 @@ class Episode:
     info: dict
 
 
+def check_rate(rate: float, control_dt: float) -> None:
+    """Raise ``ValueError`` unless a frame at ``rate`` Hz is a whole number of ``control_dt`` s periods."""
+    if not (isinstance(rate, (int, float)) and np.isfinite(rate) and rate > 0):
+        raise ValueError(f"rate must be a positive number of Hz, got {rate!r}")
+    periods = 1.0 / (rate * control_dt)
+    if abs(periods - round(periods)) > 1e-6 or round(periods) < 1:
+        raise ValueError(f"rate {rate} Hz is not a whole number of {1000 * control_dt:.3g} ms control periods "
+                         f"per frame (e.g. 50 or 10 Hz)")
+
+
 def record(world, schedule: Schedule, config: RobotConfig = RobotConfig(), *, duration: float, rate: float = 50.0,
            sensor: str = "default", rng: np.random.Generator | None = None, materials: Materials | None = None,
            start_s=None, stop: Callable[[Simulation], bool] | None = None,
@@ -87,10 +97,7 @@ def record(world, schedule: Schedule, config: RobotConfig = RobotConfig(), *, du
     Episode
         Raises :class:`simdata.sim.SimulationDiverged` (or ``PlacementError``) on failure.
     """
-    periods = 1.0 / (rate * config.control_dt)
-    if abs(periods - round(periods)) > 1e-6 or round(periods) < 1:
-        raise ValueError(f"rate {rate} Hz is not a whole number of {1000 * config.control_dt:.3g} ms control periods "
-                         f"per frame (e.g. 50 or 10 Hz)")
+    check_rate(rate, config.control_dt)
     thread_model, imu = sensor_model(sensor), imu_model(sensor)
     if rng is None:
         rng = np.random.default_rng(0) if sensor == "clean" else None
@@ -153,4 +160,4 @@ def record(world, schedule: Schedule, config: RobotConfig = RobotConfig(), *, du
     return Episode(arrays={k: a[k] for k in dataset.FEATURES}, sim=sim, info=info)
 
 
-__all__ = ["record", "Episode"]
+__all__ = ["record", "check_rate", "Episode"]

@@ -55,6 +55,17 @@ def test_bad_arguments_and_missing_model_fail_clearly(tmp_path, capsys):
     assert "model" in err and len(err.strip().splitlines()) == 1
     assert mapping_main(["report", str(tmp_path / "none")]) == 2
     assert not (tmp_path / "a").exists()
+    capsys.readouterr()
+    # settings that would fail only later are refused before an earlier run's folder is touched
+    prev = tmp_path / "prev"
+    prev.mkdir()
+    (prev / "config.json").write_text('{"world": "cave"}')
+    for flag, value, what in (("--sensor", "foo", "sensor"), ("--rate", "7", "rate"), ("--period", "0", "period"),
+                              ("--delay", "9", "delay")):
+        assert mapping_main(["explore", flag, value, "--out", str(prev)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and what in err, err
+    assert (prev / "config.json").read_text() == '{"world": "cave"}'
 
 
 def _deterministic(m):

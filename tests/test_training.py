@@ -132,6 +132,12 @@ def test_bad_config_fails_before_heavy_work(tiny, tmp_path, monkeypatch, capsys)
     # resuming a run that does not exist
     assert train_main(["--data", str(tiny), "--out", str(run), "--resume"]) == 2
     assert "no run to resume" in capsys.readouterr().err
+    # a batch the data cannot fill is refused without leaving a run that blocks the corrected retry
+    monkeypatch.undo()
+    assert train_main(["--data", str(tiny), "--out", str(run), "--batch-size", "100000", "--window", "10", "--burn-in", "2",
+                       "--max-steps", "2", "--no-progress"]) == 2
+    assert "TrainConfig.batch_size" in capsys.readouterr().err
+    assert not (run / "config.json").exists()
 
 
 # ---------------------------------------------------------------------------------- data, windows
@@ -341,6 +347,14 @@ def test_corrupt_or_mismatched_checkpoint_fails_clearly(tiny, tmp_path, capsys):
     # changed settings on --resume
     assert train_main(args + ["--max-steps", "10", "--resume", "--lr", "0.5"]) == 2
     assert "changed settings (lr)" in capsys.readouterr().err
+    # a corrupt metrics table
+    m_path = run / "metrics.csv"
+    table = m_path.read_text()
+    m_path.write_text(table.replace(table.splitlines()[1].split(",")[0], "x", 1))
+    assert train_main(args + ["--max-steps", "10", "--resume"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "metrics.csv" in err and "corrupt" in err and len(err.splitlines()) == 1
+    m_path.write_text(table)
     # a flipped byte in the tensors
     t_path, j_path = ckpt.checkpoint_paths(run, 5)
     good = t_path.read_bytes()

@@ -306,8 +306,11 @@ def read_metrics(path: pathlib.Path) -> list[dict]:
     if not path.is_file():
         return []
     with open(path, newline="") as fh:
-        return [{k: (float(v) if v not in ("", None) else float("nan")) for k, v in row.items()}
-                for row in csv.DictReader(fh)]
+        try:
+            return [{k: (float(v) if v not in ("", None) else float("nan")) for k, v in row.items()}
+                    for row in csv.DictReader(fh)]
+        except (ValueError, TypeError, csv.Error) as exc:
+            raise ckpt.CheckpointError(f"{path}: corrupt metrics table ({exc}); restore it or start a new run") from None
 
 
 def write_metrics(path: pathlib.Path, rows: list[dict]) -> None:
@@ -566,9 +569,6 @@ def _train(config: TrainConfig, run: pathlib.Path, dist: Dist, resume: bool, sto
     if threads > 0:
         torch.set_num_threads(threads)
     torch.manual_seed(config.seed * 1000 + dist.rank)  # dropout; saved/restored in checkpoints
-    if dist.is_main:
-        run.mkdir(parents=True, exist_ok=True)
-        config.save(run / "config.json")
 
     # ---- data --------------------------------------------------------------------------------
     dss = [Dataset(p) for p in config.data_paths]  # one snapshot of each info.json (a dataset may still be growing)
@@ -596,6 +596,9 @@ def _train(config: TrainConfig, run: pathlib.Path, dist: Dist, resume: bool, sto
         sampler = WindowSampler(len(windows), config.batch_size, config.seed, dist.rank, dist.world_size)
     except ValueError as exc:
         raise ConfigError(f"TrainConfig.batch_size: {exc}") from None
+    if dist.is_main:  # only now: a run refused by the data checks above leaves no folder to block its retry
+        run.mkdir(parents=True, exist_ok=True)
+        config.save(run / "config.json")
     normalizer = fit_normalizer(train_set)
     log.info("train: %d episodes, %d frames, %d windows of %d frames; val: %d episodes (%s), %d frames",
              train_set.n_episodes, train_set.n_frames, len(windows), window, val_set.n_episodes, val_set.name,
