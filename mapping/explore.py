@@ -627,6 +627,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     _write_json(out / "metrics.json", metrics)
     head["metrics"] = {**head["metrics"], "mode": mode}
     head["anchoring"] = {"time": rec["time"], "valves": valve_grip, "detected": grip, "truth": truth_grip}
+    head["attribution"] = metrics["attribution"]
     write_report(out, [head], title=f"Mapping by touch: {world_name} seed {seed} ({mode})")
     return metrics
 
@@ -752,7 +753,8 @@ def load_run(directory) -> dict:
             "recon": trimesh.load(d / "reconstruction_poisson.ply", force="mesh"),
             "truth": trimesh.load(d / "truth_crop.ply", force="mesh"),
             "points": np.asarray(pts.vertices), "traj_est": z["estimated"], "traj_true": z["true"],
-            "profile": prof or None}
+            "profile": prof or None,
+            "attribution": metrics.get("attribution") if isinstance(metrics.get("attribution"), dict) else None}
 
 
 __all__ = ["ExploreConfig", "load_run", "ExploreError", "explore", "run", "run_episode", "record_crawl", "save_episode",

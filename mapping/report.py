@@ -30,6 +30,9 @@ A *run* is a ``dict``; every key but ``name`` is optional and a missing one skip
 ``anchoring`` : dict
     ``time`` (T,) s and ``valves``, ``detected``, ``truth`` (T, U) bool: per unit the grip command,
     the contact detector's anchoring and the true bilateral contact.
+``attribution`` : dict
+    ``metrics.json["attribution"]`` (mm units): shown as the error-attribution, contact-detection
+    and recognition tables (:func:`attribution_tables`).
 
 When the page has drawn every figure it sets ``window.__reportReady = true`` (the browser test
 waits for it).
@@ -302,6 +305,44 @@ def summary_table(runs: Sequence[dict]) -> str:
     return _table(["run"] + [lab for _, lab in cols], rows)
 
 
+#: Columns of the attribution table: (key in an attribution row, header, format).
+ATTRIBUTION_COLUMNS = (("drift_pct", "drift (%)", "{:.1f}"), ("ate_mm", "ATE (mm)", "{:.1f}"),
+                       ("fscore_10mm", "F@10", "{:.3f}"), ("chamfer_l1_mm", "Chamfer-L1 (mm)", "{:.1f}"))
+#: Columns of the contact-detection table (key, header, format).
+DETECTION_COLUMNS = (("precision", "precision", "{:.3f}"), ("recall", "recall", "{:.3f}"), ("f1", "F1", "{:.3f}"),
+                     ("onset_delay_s", "onset delay (s)", "{:.3f}"), ("missed_onsets", "missed onsets", "{:.3f}"))
+
+
+def _cell(row: dict, key: str, fmt: str) -> str:
+    v = row.get(key)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+        return "&ndash;"
+    return fmt.format(float(v))
+
+
+def attribution_tables(attribution: dict) -> str:
+    """HTML tables of a run's ``metrics.json["attribution"]`` (mm units): the error attribution
+    (one row per stage or odometry variant that has any of :data:`ATTRIBUTION_COLUMNS`), the
+    contact detectors against the true contact, and the recogniser's error."""
+    parts = []
+    rows = [[html.escape(name)] + [_cell(r, k, f) for k, _, f in ATTRIBUTION_COLUMNS]
+            for name, r in attribution.items()
+            if isinstance(r, dict) and any(k in r for k, _, _ in ATTRIBUTION_COLUMNS)]
+    if rows:
+        parts.append("<h3>Error attribution</h3>" + _table(["row"] + [h for _, h, _ in ATTRIBUTION_COLUMNS], rows))
+    det = attribution.get("contact_detection")
+    if isinstance(det, dict) and det:
+        rows = [[html.escape(name)] + [_cell(r, k, f) for k, _, f in DETECTION_COLUMNS]
+                for name, r in det.items() if isinstance(r, dict)]
+        parts.append("<h3>Contact detection against the true contact</h3>"
+                     + _table(["detector"] + [h for _, h, _ in DETECTION_COLUMNS], rows))
+    rec = attribution.get("recognition")
+    if isinstance(rec, dict) and rec:
+        parts.append("<h3>Shape recognition</h3>" + _table(
+            ["mean (mm)", "median (mm)", "p95 (mm)"], [[_cell(rec, k, "{:.2f}") for k in ("mean_mm", "median_mm", "p95_mm")]]))
+    return "".join(parts)
+
+
 def write_report(out_dir: str | pathlib.Path, runs: list[dict], title: str = "Mapping by touch",
                  filename: str = "report.html", max_faces: int = MAX_DISPLAY_FACES) -> pathlib.Path:
     """Write a self-contained offline HTML report of one or several runs.
@@ -359,6 +400,8 @@ def write_report(out_dir: str | pathlib.Path, runs: list[dict], title: str = "Ma
             right = [[html.escape(_label(k)), _fmt(k, v)] for k, v in items[half:]]
             right += [["", ""]] * (len(left) - len(right))
             parts.append(_table(["metric", "value", "metric", "value"], [a + b for a, b in zip(left, right)]))
+        if isinstance(run.get("attribution"), dict):
+            parts.append(attribution_tables(run["attribution"]))
         add(figure_3d(run, max_faces), f"run{n}-3d")
         add(figure_trajectory(run), f"run{n}-trajectory")
         add(figure_profile(run), f"run{n}-profile")

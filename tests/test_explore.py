@@ -36,6 +36,9 @@ def test_short_exploration_writes_every_artefact(tmp_path, tiny_model):
     assert "odometry_true_shapes_smoother_imu_gyro" not in m["attribution"]  # --ablation light (default)
     assert m["odometry"] == "smoother"
     assert np.isfinite(m["attribution"]["oracle"]["chamfer_l1_mm"])
+    page = (out / "report.html").read_text()  # the run's ablation, detectors and anchoring plot
+    assert "Error attribution" in page and "odometry_estimated_shapes_smoother_imu_map" in page
+    assert "Contact detection against the true contact" in page and 'id="run0-anchoring"' in page
     # several runs in one comparison page
     assert mapping_main(["report", str(out), str(out), "--out", str(tmp_path)]) == 0
     assert (tmp_path / "comparison.html").stat().st_size > 100_000

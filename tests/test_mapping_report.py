@@ -68,6 +68,12 @@ def _runs() -> list[dict]:
                          profile=dict(s_true=s, radius_true=np.full_like(s, 0.1), s_est=s,
                                       radius_est=0.1 + 0.004 * np.sin(8 * s)),
                          anchoring=_anchoring()))
+    runs[0]["attribution"] = {  # as metrics.json["attribution"] holds it (mm units)
+        "oracle": {"fscore_10mm": 0.923, "chamfer_l1_mm": 3.3, "drift_pct": 0.0},
+        "odometry_estimated_shapes_smoother_imu_map": {"drift_pct": 6.74, "ate_mm": 41.5},
+        "contact_detection": {"valves": {"precision": 0.698, "recall": 0.874, "f1": 0.776, "onset_delay_s": 0.0},
+                              "learned": {"precision": 0.823, "recall": 0.857, "f1": 0.840, "onset_delay_s": 0.073}},
+        "recognition": {"mean_mm": 2.59, "median_mm": 1.87, "p95_mm": 7.05}}
     return runs
 
 
@@ -92,6 +98,11 @@ def test_report_is_self_contained(report_path):
     assert text.count("window.__plotsTotal=8") == 1  # 3-D, trajectory, profile, anchoring per run
     assert "offset +5 mm" in text and "wavy" in text
     assert "Chamfer-L1 (mm)" in text and ">5.00<" in text  # accuracy of the offset run in mm
+    # the run's error attribution, contact detection and recognition, as tables
+    assert "Error attribution" in text and "odometry_estimated_shapes_smoother_imu_map" in text and ">6.7<" in text
+    assert "Contact detection against the true contact" in text and ">0.840<" in text and ">0.073<" in text
+    assert "Shape recognition" in text and ">7.05<" in text
+    assert text.count("Error attribution") == 1  # only the run that has one
 
 
 # ----------------------------------------------------------------------------- Chromium driver
