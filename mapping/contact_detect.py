@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from simdata.gait import commanded_grip
 from simdata.robot import GRAVITY
 from simdata.sensors import SensorModel
 from simdata.t6 import N_THREADS
@@ -67,9 +68,8 @@ def _grip_timing_and_slope(readings, valves, rate: float, window: float):
         Its rms over the 24 threads (inf until a full window exists), m/s.
     """
     r = np.asarray(readings, dtype=float)
-    v = np.asarray(valves, dtype=float)
     T = r.shape[0]
-    on = (v[..., 0] > 0.5) & ~(v[..., 1] > 0.5)
+    on = commanded_grip(valves)
     since = np.zeros(on.shape)
     for k in range(1, T):
         since[k] = np.where(on[k], since[k - 1] + 1.0 / rate, 0.0)
@@ -85,8 +85,7 @@ def _grip_timing_and_slope(readings, valves, rate: float, window: float):
 
 def valve_detector(readings: np.ndarray, valves: np.ndarray, rate: float) -> np.ndarray:
     """The baseline: the valve command itself (Pattern 1 on, Pattern 2 off) as a 0/1 'probability'."""
-    v = np.asarray(valves, dtype=float)
-    return ((v[..., 0] > 0.5) & ~(v[..., 1] > 0.5)).astype(float)
+    return commanded_grip(valves).astype(float)
 
 
 def score(p: np.ndarray, truth: np.ndarray, rate: float, threshold: float = 0.5) -> dict:

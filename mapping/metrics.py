@@ -63,6 +63,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from simdata.frames import rigid_fit
+
 logger = logging.getLogger(__name__)
 
 DEFAULT_THRESHOLDS: tuple[float, ...] = (0.005, 0.010, 0.020)
@@ -511,13 +513,6 @@ def score_profile(centers: np.ndarray, radius_est: np.ndarray, centerline: np.nd
 # ----------------------------------------------------------------------------- trajectories
 
 
-def umeyama(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares rigid transform ``dst ~ R src + t``: :func:`simdata.frames.rigid_fit` (the one fit)."""
-    from simdata.frames import rigid_fit
-
-    return rigid_fit(src, dst)
-
-
 def _minimal_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Smallest rotation turning unit vector ``a`` onto unit vector ``b`` (3, 3)."""
     v = np.cross(a, b)
@@ -584,7 +579,7 @@ def align_trajectory(est: np.ndarray, true: np.ndarray, mode: str = "start",
     a, b = est[idx], true[idx]
     sb = np.linalg.svd(b - b.mean(axis=0), compute_uv=False)
     if len(idx) >= 3 and sb[0] > 1e-12 and sb[1] >= collinear_tol * sb[0]:
-        R, t = umeyama(a, b)
+        R, t = rigid_fit(a, b)
     else:
         R = np.eye(3)
         if sb[0] > 1e-12:  # a line: minimal rotation between the principal directions

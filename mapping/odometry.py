@@ -34,9 +34,10 @@ from typing import NamedTuple
 import numpy as np
 
 from simdata import frames
+from simdata.frames import rigid_fit
+from simdata.gait import commanded_grip
 from simdata.t6 import BOTTOM, TOP, WAIST as WAIST_NODES
 
-from .metrics import umeyama
 
 logger = logging.getLogger(__name__)
 
@@ -86,8 +87,7 @@ def grip_from_valves(valves: np.ndarray, threshold: float = 0.5, delay_steps: in
     -------
     (T, U) bool
     """
-    v = np.asarray(valves, dtype=float)
-    on = (v[..., 0] > threshold) & ~(v[..., 1] > threshold)
+    on = commanded_grip(valves, threshold)
     if delay_steps <= 0:
         return on
     run = np.zeros(on.shape, dtype=np.int64)
@@ -96,30 +96,14 @@ def grip_from_valves(valves: np.ndarray, threshold: float = 0.5, delay_steps: in
     return run > delay_steps
 
 
-def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rigid least-squares fit ``dst ~ R src + t`` (proper rotation; :func:`mapping.metrics.umeyama`).
-
-    Parameters
-    ----------
-    src, dst : (n, 3) float
-        Corresponding points, n >= 3 and not collinear for a unique answer.
-
-    Returns
-    -------
-    R : (3, 3) float
-    t : (3,) float
-    """
-    return umeyama(src, dst)
-
-
 def _place_forward(shape_next: np.ndarray, world_nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pose of unit k+1 from unit k's world nodes (its top triangle = k+1's bottom)."""
-    return kabsch(shape_next[_BOTTOM], world_nodes[_TOP])
+    return rigid_fit(shape_next[_BOTTOM], world_nodes[_TOP])
 
 
 def _place_backward(shape_prev: np.ndarray, world_nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pose of unit k-1 from unit k's world nodes (its bottom triangle = k-1's top)."""
-    return kabsch(shape_prev[_TOP], world_nodes[_BOTTOM])
+    return rigid_fit(shape_prev[_TOP], world_nodes[_BOTTOM])
 
 
 def chain_poses(shapes: np.ndarray, anchors: dict[int, tuple[np.ndarray, np.ndarray]], owner: np.ndarray | None = None
@@ -292,7 +276,7 @@ def run_odometry(shapes: np.ndarray, grip: np.ndarray, R0: np.ndarray, t0: np.nd
                 anchors[a] = (R[k - 1, a], t[k - 1, a])
             else:  # its wall-touching nodes stay where they were; the unit may deform around them
                 prev = frames.to_world(shapes[k - 1, a][contact], R[k - 1, a], t[k - 1, a])
-                anchors[a] = kabsch(shapes[k, a][contact], prev)
+                anchors[a] = rigid_fit(shapes[k, a][contact], prev)
         R[k], t[k] = chain_poses(shapes[k], anchors, owner)
         anchors_out[k] = main
         prev_anchor = main
@@ -339,7 +323,7 @@ def _odometry_lsq(shapes, grip, R0, t0, contact_nodes, up=None, tilt_gain=0.2) -
     for k in range(1, T):
         held = grip[k] & grip[k - 1]
         units = np.flatnonzero(held) if held.any() else np.arange(U)
-        G, g = kabsch(local[k][units][:, contact].reshape(-1, 3), world_prev[units][:, contact].reshape(-1, 3))
+        G, g = rigid_fit(local[k][units][:, contact].reshape(-1, 3), world_prev[units][:, contact].reshape(-1, 3))
         R[k] = G @ Rl[k]
         t[k] = tl[k] @ G.T + g
         if up is not None:  # accelerometer: turn the body about its centroid toward the measured tilt

@@ -45,6 +45,7 @@ import math
 import numpy as np
 
 from simdata import frames
+from simdata.frames import skew
 from simdata.sensors import DEG, ImuModel
 from simdata.t6 import BOTTOM, IMU_STRUT, STRUT_NAMES, STRUTS, TOP, WAIST
 
@@ -327,22 +328,13 @@ def point_fit_information(points: np.ndarray, sigma: np.ndarray) -> np.ndarray:
     """
     p = np.asarray(points, dtype=float)
     w = 1.0 / np.broadcast_to(np.asarray(sigma, dtype=float), p.shape[:-1]) ** 2
-    px = _skew(p)  # (..., n, 3, 3)
+    px = skew(p)  # (..., n, 3, 3)
     info = np.zeros(p.shape[:-2] + (6, 6))
     info[..., :3, :3] = np.einsum("...n,...nij->...ij", w, -px @ px)
     info[..., :3, 3:] = np.einsum("...n,...nij->...ij", w, px)
     info[..., 3:, :3] = np.einsum("...n,...nij->...ij", w, -px)
     info[..., 3:, 3:] = np.eye(3) * w.sum(axis=-1)[..., None, None]
     return info
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    v = np.asarray(v, dtype=float)
-    S = np.zeros(v.shape + (3,))
-    S[..., 0, 1], S[..., 0, 2] = -v[..., 2], v[..., 1]
-    S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
-    S[..., 2, 0], S[..., 2, 1] = -v[..., 1], v[..., 0]
-    return S
 
 
 def relative_poses(shapes_child: np.ndarray, shapes_parent: np.ndarray) -> np.ndarray:
@@ -583,8 +575,8 @@ def _map_error(p_a: np.ndarray, q_b: np.ndarray, n: np.ndarray):
         Rb, tb = Pb.rotation().matrix(), np.asarray(Pb.translation())
         d = Ra @ p_a + ta - Rb @ q_b - tb
         if H is not None:
-            H[0] = np.r_[-(n @ Ra @ _skew(p_a)), n @ Ra][None, :]
-            H[1] = np.r_[n @ Rb @ _skew(q_b), -(n @ Rb)][None, :]
+            H[0] = np.r_[-(n @ Ra @ skew(p_a)), n @ Ra][None, :]
+            H[1] = np.r_[n @ Rb @ skew(q_b), -(n @ Rb)][None, :]
         return np.array([n @ d])
 
     return error

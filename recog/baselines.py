@@ -22,6 +22,7 @@ import torch
 from torch import nn
 
 from simdata import frames, t6
+from simdata.frames import skew
 from simdata.params import GEOMETRY
 
 from .model import (N_OUTPUTS, N_READINGS, ModelConfig, Normalizer, ShapeModel, ShapeRecognizer,
@@ -31,14 +32,6 @@ log = logging.getLogger(__name__)
 
 _EDGES = np.concatenate([t6.THREADS, t6.STRUTS])  # (30, 2): 24 threads then 6 struts
 _N_EDGES = len(_EDGES)
-
-
-def _skew(a: np.ndarray) -> np.ndarray:
-    """(..., 3) -> (..., 3, 3) with ``skew(a) @ x == cross(a, x)``."""
-    z = np.zeros(a.shape[:-1])
-    return np.stack([np.stack([z, -a[..., 2], a[..., 1]], -1),
-                     np.stack([a[..., 2], z, -a[..., 0]], -1),
-                     np.stack([-a[..., 1], a[..., 0], z], -1)], -2)
 
 
 _ROWS = np.arange(_N_EDGES)[:, None]
@@ -181,7 +174,7 @@ class GeometricBaseline:
         # Constant rows: gauge (translation, rotation about x0's centroid) and the optional prior.
         gauge = np.zeros((6, 36))
         gauge[:3] = np.tile(np.eye(3), t6.N_NODES)  # sum of the 12 node displacements
-        gauge[3:] = np.concatenate(list(_skew(x0 - x0.mean(axis=0)) / L), axis=1)
+        gauge[3:] = np.concatenate(list(skew(x0 - x0.mean(axis=0)) / L), axis=1)
         eye = np.eye(36)
         a, b = _EDGES[:, 0], _EDGES[:, 1]
 

@@ -27,7 +27,6 @@ import json
 import logging
 import math
 import numbers
-import os
 import pathlib
 from typing import Any, ClassVar
 
@@ -36,6 +35,7 @@ import torch
 from torch import nn
 
 from simdata import frames, t6
+from simdata.io import one_line, write_bytes_atomic
 from simdata.params import GEOMETRY
 from simdata.sensors import UNPLAY_THRESHOLD, PlayInverse
 
@@ -787,11 +787,6 @@ class ShapeRecognizer:
 
 
 # ----------------------------------------------------------------------------------------- checkpoints
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
-    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
-
-
 def read_json(path: pathlib.Path, error: type[Exception] = ModelError):
     """The JSON content of ``path``; a missing, unreadable or malformed file raises ``error`` in one line."""
     from simdata.io import read_json as _read
@@ -800,16 +795,6 @@ def read_json(path: pathlib.Path, error: type[Exception] = ModelError):
         return _read(path, "model metadata")
     except ValueError as exc:
         raise error(str(exc)) from None
-
-
-def _atomic_write(path: pathlib.Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def model_class(kind: str) -> type[ShapeModel]:
@@ -875,11 +860,11 @@ def save_model(path_dir, model: ShapeModel, normalizer: Normalizer | None = None
     try:
         text = json.dumps(meta, indent=2, allow_nan=False) + "\n"
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"extra metadata is not JSON-serialisable: {_one_line(exc)}") from exc
+        raise ValueError(f"extra metadata is not JSON-serialisable: {one_line(exc)}") from exc
     path = pathlib.Path(path_dir)
     path.mkdir(parents=True, exist_ok=True)
-    _atomic_write(path / WEIGHTS_FILE, blob)
-    _atomic_write(path / META_FILE, text.encode())
+    write_bytes_atomic(path / WEIGHTS_FILE, blob, fsync=True)
+    write_bytes_atomic(path / META_FILE, text.encode(), fsync=True)
     log.info("saved %s model (%d tensors) to %s", model.kind, len(tensors), path)
     return path
 
@@ -929,7 +914,7 @@ def load_model(path_dir) -> tuple[ShapeModel, dict[str, Any]]:
     try:
         config = ModelConfig.from_dict(meta.get("config"))
     except (TypeError, ValueError) as exc:
-        raise ModelError(f"{meta_path}: bad config ({_one_line(exc)})") from None
+        raise ModelError(f"{meta_path}: bad config ({one_line(exc)})") from None
     if not isinstance(meta.get("extra", {}), dict):
         raise ModelError(f"{meta_path}: 'extra' must be a JSON object")
 
@@ -939,7 +924,7 @@ def load_model(path_dir) -> tuple[ShapeModel, dict[str, Any]]:
     try:
         tensors = st_load(blob)
     except Exception as exc:  # safetensors raises its own error types for malformed files
-        raise ModelError(f"{w_path}: not a readable safetensors file ({_one_line(exc)})") from None
+        raise ModelError(f"{w_path}: not a readable safetensors file ({one_line(exc)})") from None
 
     model = cls(config, seed=0)  # the initial weights are replaced below; seeded so torch's global stream is left alone
     expected = model.state_dict()
@@ -960,7 +945,7 @@ def load_model(path_dir) -> tuple[ShapeModel, dict[str, Any]]:
     try:
         Normalizer(**{k: tensors[f"norm_{k}"].double().numpy() for k in _NORM_KEYS})
     except ValueError as exc:
-        raise ModelError(f"{w_path}: invalid normaliser ({_one_line(exc)})") from None
+        raise ModelError(f"{w_path}: invalid normaliser ({one_line(exc)})") from None
     if config.sigma and not float(tensors["sigma_scale"]) > 0:
         raise ModelError(f"{w_path}: sigma_scale must be > 0, got {float(tensors['sigma_scale'])}")
     model.load_state_dict({k: v.to(expected[k].dtype) for k, v in tensors.items()}, strict=True)

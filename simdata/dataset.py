@@ -171,6 +171,7 @@ def _dumps(obj, where: str, **kw) -> str:
 
 
 from .io import sha256 as _sha256  # noqa: E402  (the one file checksum)
+from .io import write_text_atomic  # noqa: E402
 
 
 def _fsync(path: Path) -> None:
@@ -431,16 +432,7 @@ def write_info(root, info: dict) -> None:
     path = root / INFO_FILE
     text = _dumps(info, str(path), indent=1)
     root.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{INFO_FILE}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "w") as fh:
-            fh.write(text + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, text + "\n", fsync=True)
 
 
 def feature_table(n_units: int) -> dict:

@@ -117,3 +117,13 @@ def to_unit_frame(X: np.ndarray, strut_length: float = GEOMETRY.strut_length) ->
 def to_world(shape: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Inverse of :func:`to_unit_frame`: ``(..., 12, 3)`` shape, ``(..., 3, 3)`` R, ``(..., 3)`` t -> world."""
     return np.einsum("...ij,...nj->...ni", R, shape) + t[..., None, :]
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices: ``(..., 3)`` -> ``(..., 3, 3) float`` with ``skew(a) @ x == cross(a, x)``."""
+    v = np.asarray(v, dtype=float)
+    S = np.zeros(v.shape + (3,))
+    S[..., 0, 1], S[..., 0, 2] = -v[..., 2], v[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = -v[..., 1], v[..., 0]
+    return S

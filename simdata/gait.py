@@ -81,3 +81,21 @@ class TravellingWave:
 
     def to_dict(self) -> dict:
         return {"type": "travelling_wave", **dataclasses.asdict(self)}
+
+
+def commanded_grip(valves, threshold: float = 0.5) -> np.ndarray:
+    """Where the valves command a grip: Pattern 1 on and Pattern 2 off.
+
+    Parameters
+    ----------
+    valves : (..., 2) float or bool
+        Column 0 Pattern 1 (grip), column 1 Pattern 2 (extend).
+    threshold : float
+        A valve is on above this.
+
+    Returns
+    -------
+    (...) bool
+    """
+    v = np.asarray(valves, dtype=float)
+    return (v[..., 0] > threshold) & ~(v[..., 1] > threshold)

@@ -14,14 +14,21 @@ import tempfile
 from pathlib import Path
 
 
-def write_bytes_atomic(path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temporary file + rename); returns the path."""
+def write_bytes_atomic(path, data: bytes, fsync: bool = False) -> Path:
+    """Write ``data`` to ``path`` atomically (temporary file + rename); returns the path.
+
+    ``fsync``: flush the bytes to disk before the rename, for files that later writes rely on
+    (a dataset's index, training checkpoints), so a power cut cannot leave an empty new file.
+    """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
         os.fchmod(fd, 0o644)  # mkstemp alone would make it 0600
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
+            if fsync:
+                fh.flush()
+                os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -29,9 +36,15 @@ def write_bytes_atomic(path, data: bytes) -> Path:
     return path
 
 
-def write_text_atomic(path, text: str) -> Path:
-    """Write UTF-8 ``text`` to ``path`` atomically."""
-    return write_bytes_atomic(path, text.encode("utf-8"))
+def write_text_atomic(path, text: str, fsync: bool = False) -> Path:
+    """Write UTF-8 ``text`` to ``path`` atomically (see :func:`write_bytes_atomic`)."""
+    return write_bytes_atomic(path, text.encode("utf-8"), fsync=fsync)
+
+
+def one_line(exc: BaseException) -> str:
+    """An exception as one line, ``Type: message`` (whitespace collapsed), for error messages."""
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
 def write_json_atomic(path, doc, **dump_kw) -> Path:

@@ -209,7 +209,7 @@ def _shape(h_frac: float, tilt: np.ndarray, twist: float) -> np.ndarray:
 
 
 def _fit(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rigid fit via scipy (independent of mapping.odometry.kabsch)."""
+    """Rigid fit via scipy (independent of simdata.frames.rigid_fit)."""
     rot, _ = Rotation.align_vectors(dst - dst.mean(0), src - src.mean(0))
     R = rot.as_matrix()
     return R, dst.mean(0) - R @ src.mean(0)

@@ -22,7 +22,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import pathlib
 import re
 from typing import Any
@@ -30,7 +29,7 @@ from typing import Any
 import torch
 
 from recog import ModelError
-from simdata.io import read_verified
+from simdata.io import one_line, read_verified, write_bytes_atomic
 from recog.model import read_json
 
 log = logging.getLogger(__name__)
@@ -43,24 +42,6 @@ _NAME = re.compile(r"^ckpt_(\d{7})\.json$")
 
 class CheckpointError(ModelError):
     """A training checkpoint is missing, corrupt, or does not belong to this run (one line)."""
-
-
-def _atomic_write(path: pathlib.Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
-    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
 # ----------------------------------------------------------------------- optimiser state <-> flat
@@ -150,8 +131,8 @@ def save_checkpoint(run_dir, step: int, tensors: dict[str, torch.Tensor], meta: 
     doc = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "step": int(step),
            "tensors_file": t_path.name, "tensors_sha256": hashlib.sha256(blob).hexdigest(), **meta}
     text = json.dumps(doc, indent=1, allow_nan=False)
-    _atomic_write(t_path, blob)
-    _atomic_write(j_path, text.encode())
+    write_bytes_atomic(t_path, blob, fsync=True)
+    write_bytes_atomic(j_path, text.encode(), fsync=True)
     for old in list_checkpoints(run_dir)[:-max(1, keep)]:
         for p in checkpoint_paths(run_dir, old):
             p.unlink(missing_ok=True)
@@ -196,7 +177,7 @@ def load_checkpoint(run_dir, step: int | None = None) -> tuple[dict[str, torch.T
     try:
         tensors = st_load(blob)
     except Exception as exc:  # safetensors raises its own error types
-        raise CheckpointError(f"{t_path}: not a readable safetensors file ({_one_line(exc)})") from None
+        raise CheckpointError(f"{t_path}: not a readable safetensors file ({one_line(exc)})") from None
     return tensors, meta
 
 

@@ -319,10 +319,9 @@ class TrainConfig:
 
     def save(self, path) -> None:
         """Write the resolved config as JSON (atomically)."""
-        path = pathlib.Path(path)
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
-        tmp.replace(path)
+        from simdata.io import write_text_atomic
+
+        write_text_atomic(path, json.dumps(self.to_dict(), indent=2) + "\n")
 
     def differences(self, other: TrainConfig, ignore=RUNTIME_FIELDS) -> list[str]:
         """Names of the fields (``model.x`` for model fields) that differ, except ``ignore``."""

@@ -35,7 +35,7 @@ import time
 
 import numpy as np
 
-from simdata.io import write_text_atomic
+from simdata.io import one_line, write_text_atomic
 import torch
 from torch import nn
 
@@ -473,14 +473,14 @@ def restore_checkpoint(run: pathlib.Path, model: ShapeModel, opt, sampler: Windo
         opt.load_state_dict(ckpt.unflatten_optimizer(tensors, meta["optimizer"]))
         sampler.load_state_dict(meta["sampler"])
     except (KeyError, ValueError, RuntimeError) as exc:
-        raise ckpt.CheckpointError(f"{where}: does not match this model/optimiser ({ckpt._one_line(exc)})") from None
+        raise ckpt.CheckpointError(f"{where}: does not match this model/optimiser ({one_line(exc)})") from None
     r = str(dist.rank) if str(dist.rank) in meta.get("rng", {}) else "0"
     rng_t = {k[len("rng."):-len(f".{r}")]: v for k, v in tensors.items()
              if k.startswith("rng.") and k.endswith(f".{r}")}
     try:
         _set_rng_state(rng_t, meta["rng"][r])
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise ckpt.CheckpointError(f"{where}: bad RNG state ({ckpt._one_line(exc)})") from None
+        raise ckpt.CheckpointError(f"{where}: bad RNG state ({one_line(exc)})") from None
     st = LoopState.from_dict(meta["loop"])
     log.info("resumed from step %d (epoch %d, best val %.4g at step %d)", st.step, sampler.epoch, st.best_val,
              st.best_step)
