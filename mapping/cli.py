@@ -65,6 +65,11 @@ def _run(args) -> int:
 
     try:
         episodes = None if args.episodes is None else [int(k) for k in args.episodes.split(",") if k.strip()]
+    except ValueError:
+        print(f"mapping run: error: --episodes must be comma-separated episode indices, got {args.episodes!r}",
+              file=sys.stderr)
+        return 2
+    try:
         results = run(args.data, args.out, episodes=episodes, mode=args.mode, model=args.model, odometry=args.odometry,
                       grip=args.grip, sensors=args.sensors, ablation=args.ablation,
                       progress=None if args.no_progress else (lambda stage, x: print(f"mapping run: {stage}",

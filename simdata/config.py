@@ -60,12 +60,34 @@ def from_dict(cls, d: dict, where: str = "config", **overrides):
     for k, v in list(doc.items()):
         if isinstance(v, list) and isinstance(fields[k].default, tuple):
             doc[k] = tuple(v)
+    hints = typing.get_type_hints(cls)
+    for k, v in doc.items():
+        problem = _type_problem(hints.get(k), v)
+        if problem:
+            raise ConfigError(f"{where}: {k} must be {problem}, got {v!r:.60}")
     try:
         return cls(**doc)
     except ConfigError as exc:
         raise ConfigError(f"{where}: {exc}" if where != "config" else str(exc)) from None
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{where}: {' '.join(str(exc).split())}") from None
+
+
+def _type_problem(hint, value) -> str | None:
+    """What ``value`` should have been for a field annotated ``hint`` (None if it fits, or the hint is
+    not a plain type: optional and union fields are left to the dataclass's own checks)."""
+    if hint is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        return None if ok else "a number"
+    if hint is int:
+        return None if isinstance(value, int) and not isinstance(value, bool) else "an integer"
+    if hint is bool:
+        return None if isinstance(value, bool) else "true or false"
+    if hint is str:
+        return None if isinstance(value, str) else "a string"
+    if hint is tuple:  # a list in a file, or a comma-separated string on the command line
+        return None if isinstance(value, (tuple, str)) else "a list"
+    return None
 
 
 def from_file(cls, path, **overrides):

@@ -538,12 +538,40 @@ def load_info(root) -> dict:
     missing = [k for k in _INFO_KEYS if k not in info]
     if missing:
         raise DatasetError(f"{path}: missing key(s) {', '.join(missing)}")
-    if not isinstance(info["episodes"], list):
-        raise DatasetError(f"{path}: 'episodes' must be a list")
+    _check_info_types(info, path)
+    return info
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_info_types(info: dict, path: Path) -> None:
+    """The types of ``info.json``'s fields and episode entries (a hand-edited file fails here, in one line)."""
+    for key, ok, what in (("n_units", lambda v: _is_int(v) and v >= 1, "a positive integer"),
+                          ("rate_hz", lambda v: _is_number(v) and v > 0, "a positive number"),
+                          ("generator", lambda v: isinstance(v, dict), "an object"),
+                          ("sensor", lambda v: isinstance(v, dict), "an object"),
+                          ("features", lambda v: isinstance(v, dict), "an object"),
+                          ("splits", lambda v: isinstance(v, dict), "an object"),
+                          ("episodes", lambda v: isinstance(v, list), "a list")):
+        if not ok(info[key]):
+            raise DatasetError(f"{path}: {key!r} must be {what}, got {info[key]!r:.60}")
     for k, e in enumerate(info["episodes"]):
         if not isinstance(e, dict) or any(key not in e for key in _ENTRY_KEYS):
             raise DatasetError(f"{path}: episode entry {k} lacks one of {', '.join(_ENTRY_KEYS)}")
-    return info
+        for key, ok, what in (("index", _is_int, "an integer"), ("world_seed", _is_int, "an integer"),
+                              ("n_frames", lambda v: _is_int(v) and v >= 0, "a non-negative integer"),
+                              ("file", lambda v: isinstance(v, str) and v != "", "a file name"),
+                              ("world", lambda v: isinstance(v, str), "a world name"),
+                              ("split", lambda v: v in SPLITS, f"one of {', '.join(SPLITS)}"),
+                              ("duration_s", _is_number, "a number")):
+            if not ok(e[key]):
+                raise DatasetError(f"{path}: episode entry {k}: {key!r} must be {what}, got {e[key]!r:.60}")
 
 
 def _open_h5(path: Path):
@@ -555,6 +583,18 @@ def _open_h5(path: Path):
         return h5py.File(path, "r")
     except OSError as exc:
         raise DatasetError(f"{path}: truncated or corrupt HDF5 file ({str(exc).splitlines()[0]})") from None
+
+
+def _h5_array(h5, name: str, path: Path):
+    """The HDF5 dataset ``name`` of an open episode file (:class:`DatasetError` if absent or a group)."""
+    import h5py
+
+    if name not in h5:
+        raise DatasetError(f"{path}: missing dataset {name!r}")
+    obj = h5[name]
+    if not isinstance(obj, h5py.Dataset):
+        raise DatasetError(f"{path}: {name!r} is a group, not an array")
+    return obj
 
 
 def _read_attrs(h5, path: Path) -> dict:
@@ -569,6 +609,8 @@ def _read_attrs(h5, path: Path) -> dict:
             out[key] = json.loads(str(raw))
         except json.JSONDecodeError:
             raise DatasetError(f"{path}: file attribute {key!r} is not JSON") from None
+        if key != "format_version" and not isinstance(out[key], dict):
+            raise DatasetError(f"{path}: file attribute {key!r} must be a JSON object, got {type(out[key]).__name__}")
     if out["format_version"] != FORMAT_VERSION and out["format_version"] not in STALE_FEATURES:
         raise DatasetError(f"{path}: unsupported format_version {out['format_version']!r} (this reader handles {_readable()})")
     return out
@@ -675,9 +717,7 @@ class Dataset:
             with h5:
                 out = {"attrs": _read_attrs(h5, path)}
                 for n in names:
-                    if n not in h5:
-                        raise DatasetError(f"{path}: missing dataset {n!r}")
-                    out[n] = h5[n][()]
+                    out[n] = _h5_array(h5, n, path)[()]
         except OSError as exc:
             raise DatasetError(f"{path}: truncated or corrupt HDF5 file ({str(exc).splitlines()[0]})") from None
         return out
@@ -800,11 +840,10 @@ def inspect_dataset(root, verify_checksums: bool = True) -> dict:
                 attrs = _read_attrs(h5, path)
                 arrays = {}
                 for name, f in FEATURES.items():
-                    if name not in h5:
-                        raise DatasetError(f"{path}: missing dataset {name!r}")
-                    if h5[name].dtype != np.dtype(f.dtype):
-                        raise DatasetError(f"{path}: {name} has dtype {h5[name].dtype}, expected {f.dtype}")
-                    arrays[name] = h5[name][()]
+                    a = _h5_array(h5, name, path)
+                    if a.dtype != np.dtype(f.dtype):
+                        raise DatasetError(f"{path}: {name} has dtype {a.dtype}, expected {f.dtype}")
+                    arrays[name] = a[()]
         except OSError as exc:
             raise DatasetError(f"{path}: truncated or corrupt HDF5 file ({str(exc).splitlines()[0]})") from None
         if verify_checksums:

@@ -185,6 +185,47 @@ def test_info_errors(tmp_path):
         Dataset(tmp_path)
 
 
+@pytest.mark.parametrize("field,value,match", [
+    ("n_units", "five", "'n_units' must be a positive integer"),
+    ("rate_hz", -50.0, "'rate_hz' must be a positive number"),
+    ("features", [], "'features' must be an object"),
+    ("splits", [1, 2], "'splits' must be an object"),
+    ("entry.world_seed", "abc", "episode entry 0: 'world_seed' must be an integer"),
+    ("entry.file", 5, "episode entry 0: 'file' must be a file name"),
+    ("entry.split", "holdout", "episode entry 0: 'split' must be one of train, val, test"),
+])
+def test_hand_edited_info_of_the_wrong_type_is_one_line(tmp_path, field, value, match):
+    info = make(tmp_path, n=1)
+    if field.startswith("entry."):
+        info["episodes"][0][field[6:]] = value
+    else:
+        info[field] = value
+    (tmp_path / "info.json").write_text(json.dumps(info))  # as an editor would, bypassing write_info
+    for call in (lambda: Dataset(tmp_path), lambda: inspect_dataset(tmp_path)):
+        with pytest.raises(DatasetError, match=match) as exc:
+            call()
+        assert "\n" not in str(exc.value)
+
+
+def test_group_in_place_of_an_array_and_attributes_of_the_wrong_type(tmp_path):
+    import h5py
+
+    make(tmp_path, n=1)
+    path = tmp_path / "episodes" / "episode_000000.h5"
+    with h5py.File(path, "a") as h5:
+        del h5["valves"]
+        h5.create_group("valves")
+    for call in (lambda: Dataset(tmp_path).load(0), lambda: inspect_dataset(tmp_path, verify_checksums=False)):
+        with pytest.raises(DatasetError, match="'valves' is a group, not an array"):
+            call()
+    make(tmp_path / "b", n=1)
+    path = tmp_path / "b" / "episodes" / "episode_000000.h5"
+    with h5py.File(path, "a") as h5:
+        h5.attrs["world"] = "[1]"
+    with pytest.raises(DatasetError, match="file attribute 'world' must be a JSON object, got list"):
+        Dataset(tmp_path / "b").load(0)
+
+
 def test_split_leak_detected(tmp_path):
     info = make(tmp_path, n=2)
     arrays, attrs = episode(0)

@@ -122,6 +122,12 @@ def test_bad_config_fails_before_any_work(tmp_path, capsys):
     bad.write_text("episodes: [unclosed\n")
     assert cli_main(["generate", "--out", str(out), "--config", str(bad)]) == 2
     assert "cannot parse" in capsys.readouterr().err
+    for text, said in (("duration: x\n", "duration must be a number, got 'x'"), ("worlds: 5\n", "worlds must be a list"),
+                       ("random_start: 1\n", "random_start must be true or false")):
+        bad.write_text(text)  # a value of the wrong type is named, not a Python error
+        assert cli_main(["generate", "--out", str(out), "--config", str(bad)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert said in err and len(err.splitlines()) == 1, err
     assert not out.exists()
 
 
