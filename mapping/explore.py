@@ -539,6 +539,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
                 "_learned_imu": ("chain", "learned", True), "_smoother": ("smoother", "learned", False),
                 "_smoother_imu": ("smoother", "learned", True), "_smoother_imu_gyro": ("smoother_gyro", "learned", True),
                 "_smoother_imu_motion": ("smoother_motion", "learned", True),
+                "_smoother_motion": ("smoother_motion", "learned", False),  # touch only + learned motion
                 "_smoother_map": ("smoother_map", "learned", False),
                 "_smoother_imu_map": ("smoother_map", "learned", True),
                 "_smoother_imu_map_tilt": ("smoother_map_tilt", "learned", True)}

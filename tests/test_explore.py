@@ -144,8 +144,8 @@ def test_tiny_benchmark_aggregates_and_resumes(tmp_path, tiny_model, capsys):
     assert f["median_ci95"][0] <= f["median"] <= f["median_ci95"][1]
     assert doc["worlds"]["pipe"]["drift_pct"]["worst"] >= doc["worlds"]["pipe"]["drift_pct"]["median"]
     assert any(k.startswith("attribution/") for k in doc["overall"])
-    for row in ("smoother", "smoother_imu", "smoother_imu_gyro", "smoother_imu_motion", "smoother_imu_map",
-                "smoother_imu_map_tilt"):
+    for row in ("smoother", "smoother_imu", "smoother_imu_gyro", "smoother_imu_motion", "smoother_motion",
+                "smoother_imu_map", "smoother_imu_map_tilt"):
         for shapes in ("true", "estimated"):  # the benchmark scores the full ablation
             assert f"attribution/odometry_{shapes}_shapes_{row}/drift_pct" in doc["overall"]
     first = (tmp_path / "b" / "benchmark.json").read_bytes()
