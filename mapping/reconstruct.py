@@ -493,10 +493,11 @@ def export_mesh(mesh: trimesh.Trimesh, path: str | pathlib.Path) -> pathlib.Path
     pathlib.Path
         The written path.
     """
+    from simdata.io import write_bytes_atomic
+
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    mesh.export(path)
-    return path
+    return write_bytes_atomic(path, mesh.export(file_type=path.suffix.lstrip(".").lower()))
 
 
 def export_points(points: np.ndarray, path: str | pathlib.Path, normals: np.ndarray | None = None,
@@ -509,9 +510,11 @@ def export_points(points: np.ndarray, path: str | pathlib.Path, normals: np.ndar
     """
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    from simdata.io import write_bytes_atomic
+
     if normals is None:
-        trimesh.PointCloud(np.asarray(points, dtype=float), colors=colors).export(path)
-        return path
+        return write_bytes_atomic(path, trimesh.PointCloud(np.asarray(points, dtype=float), colors=colors)
+                                  .export(file_type="ply"))
     # trimesh's point-cloud PLY writer drops normals: write the header ourselves
     p = np.asarray(points, dtype=np.float32)
     n = np.asarray(normals, dtype=np.float32)
@@ -527,7 +530,4 @@ def export_points(points: np.ndarray, path: str | pathlib.Path, normals: np.ndar
     names = {"f4": "float", "u1": "uchar"}
     header = "ply\nformat binary_little_endian 1.0\nelement vertex %d\n" % len(p)
     header += "".join(f"property {names[t]} {k}\n" for k, t in fields) + "end_header\n"
-    with open(path, "wb") as fh:
-        fh.write(header.encode("ascii"))
-        fh.write(rec.tobytes())
-    return path
+    return write_bytes_atomic(path, header.encode("ascii") + rec.tobytes())

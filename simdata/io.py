@@ -41,6 +41,17 @@ def write_text_atomic(path, text: str, fsync: bool = False) -> Path:
     return write_bytes_atomic(path, text.encode("utf-8"), fsync=fsync)
 
 
+def save_figure(fig, path, **savefig_kw) -> Path:
+    """Save a matplotlib figure atomically (rendered to memory, then :func:`write_bytes_atomic`);
+    the format follows the extension."""
+    import io
+
+    path = Path(path)
+    buf = io.BytesIO()
+    fig.savefig(buf, format=path.suffix.lstrip(".") or "png", **savefig_kw)
+    return write_bytes_atomic(path, buf.getvalue())
+
+
 def one_line(exc: BaseException) -> str:
     """An exception as one line, ``Type: message`` (whitespace collapsed), for error messages."""
     text = " ".join(str(exc).split())

@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from . import t6  # noqa: E402
+from .io import save_figure  # noqa: E402
 from .params import MM, MPA  # noqa: E402
 
 _STYLE = {("frictionless", 1): ("tab:green", "--"), ("calibrated", 1): ("tab:green", "-"),
@@ -41,7 +42,7 @@ def _ratio_figure(doc: dict, key: str, xkey: str, xlabel: str, path: Path, measu
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=7, loc="best")
     fig.suptitle("x: terminated by the 15 mm strut contact")
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -85,7 +86,7 @@ def unit_drawings(states, path: Path, title: str = "", n_panels: int = 4) -> Non
         ax.set(xlim=(-lim, lim), ylim=(-lim, lim), zlim=(-lim, lim))
         ax.set_xticks([]), ax.set_yticks([]), ax.set_zticks([])
     fig.suptitle(title, fontsize=10)
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
 
 
@@ -108,7 +109,7 @@ def locomotion_figures(doc: dict, out: Path) -> list[Path]:
         ax.set_title("Fig. 17: speed over wall spacing (ΔT 2.0 s)")
         ax.grid(alpha=0.3)
         written.append(out / "fig17_spacing_speed.png")
-        fig.savefig(written[-1], dpi=120)
+        save_figure(fig, written[-1], dpi=120)
         plt.close(fig)
     fr = [r for r in runs if r["scenario"] == "frequency"]
     if fr:
@@ -122,7 +123,7 @@ def locomotion_figures(doc: dict, out: Path) -> list[Path]:
         ax.legend()
         ax.grid(alpha=0.3)
         written.append(out / "fig19_period_speed.png")
-        fig.savefig(written[-1], dpi=120)
+        save_figure(fig, written[-1], dpi=120)
         plt.close(fig)
     other = [r for r in runs if r["scenario"] in ("bend", "vertical", "spacing")]
     if other:
@@ -135,6 +136,6 @@ def locomotion_figures(doc: dict, out: Path) -> list[Path]:
         ax.legend(fontsize=6, ncol=2)
         ax.grid(alpha=0.3)
         written.append(out / "progress.png")
-        fig.savefig(written[-1], dpi=120)
+        save_figure(fig, written[-1], dpi=120)
         plt.close(fig)
     return written

@@ -38,7 +38,7 @@ import time
 
 import numpy as np
 
-from simdata.io import write_text_atomic
+from simdata.io import save_figure, write_text_atomic
 import torch
 
 from recog import (GeometricBaseline, ModelError, ShapeModel, ShapeRecognizer, load_model, load_model_dir,
@@ -645,19 +645,19 @@ def write_plots(doc: dict, rec: dict, sub: np.ndarray, out: pathlib.Path) -> Non
            xlim=(0, max(8.0, doc["model"]["p95_mm"] * 2)))
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.savefig(out / "error_cdf.png", dpi=100)
+    save_figure(fig, out / "error_cdf.png", dpi=100)
 
     fig, ax = _figure(10, 4)
     names = list(doc["per_node"])
     _bars(ax, names, {m: [doc["per_node"][n][m] for n in names] for m in methods}, "mean node error, mm")
     ax.set_title("per node")
-    fig.savefig(out / "per_node.png", dpi=100)
+    save_figure(fig, out / "per_node.png", dpi=100)
 
     fig, ax = _figure()
     worlds = list(doc["per_world"])
     _bars(ax, worlds, {m: [doc["per_world"][w][m]["mean_mm"] for w in worlds] for m in methods}, "mean node error, mm")
     ax.set_title("per world type (subsample)")
-    fig.savefig(out / "per_world.png", dpi=100)
+    save_figure(fig, out / "per_world.png", dpi=100)
 
     fig, ax = _figure()
     ot = doc["over_time"]
@@ -668,7 +668,7 @@ def write_plots(doc: dict, rec: dict, sub: np.ndarray, out: pathlib.Path) -> Non
     ax.set(xlabel="time in episode, s", ylabel="mean node error, mm", title="over time in an episode")
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.savefig(out / "over_time.png", dpi=100)
+    save_figure(fig, out / "over_time.png", dpi=100)
 
     fig, ax = _figure()
     bc = doc["slack"]["by_count"]
@@ -676,10 +676,10 @@ def write_plots(doc: dict, rec: dict, sub: np.ndarray, out: pathlib.Path) -> Non
     _bars(ax, [f"{k}\n(n={bc[k]['n_unit_frames']})" for k in keys],
           {m: [bc[k][m]["mean_mm"] for k in keys] for m in methods}, "mean node error, mm")
     ax.set(xlabel="slack threads in the unit", title="vs slack threads")
-    fig.savefig(out / "vs_slack.png", dpi=100)
+    save_figure(fig, out / "vs_slack.png", dpi=100)
 
     fig, ax = _figure()
     conds = list(doc["vs_sensor"])
     _bars(ax, conds, {m: [doc["vs_sensor"][c][m]["mean_mm"] for c in conds] for m in methods}, "mean node error, mm")
     ax.set(title="vs sensor level (subsample)")
-    fig.savefig(out / "vs_sensor.png", dpi=100)
+    save_figure(fig, out / "vs_sensor.png", dpi=100)

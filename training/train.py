@@ -35,7 +35,7 @@ import time
 
 import numpy as np
 
-from simdata.io import one_line, write_text_atomic
+from simdata.io import one_line, save_figure, write_text_atomic
 import torch
 from torch import nn
 
@@ -354,7 +354,7 @@ def plot_curves(rows: list[dict], path: pathlib.Path, title: str = "") -> None:
     ax[2].set(xlabel="step", ylabel="lr", title="learning rate")
     if title:
         fig.suptitle(title)
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
 
 
 # ============================================================================== checkpoint state
