@@ -497,7 +497,8 @@ def export_mesh(mesh: trimesh.Trimesh, path: str | pathlib.Path) -> pathlib.Path
 
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    return write_bytes_atomic(path, mesh.export(file_type=path.suffix.lstrip(".").lower()))
+    data = mesh.export(file_type=path.suffix.lstrip(".").lower())
+    return write_bytes_atomic(path, data.encode("utf-8") if isinstance(data, str) else data)  # OBJ is text
 
 
 def export_points(points: np.ndarray, path: str | pathlib.Path, normals: np.ndarray | None = None,
