@@ -406,10 +406,11 @@ def test_body_axis_and_smoothing(crawl):
 
 def test_export_roundtrip(tmp_path, cylinder_case):
     cloud, truth = cylinder_case
-    for ext in ("ply", "glb"):
+    for ext in ("ply", "glb", "obj", "stl"):
         p = RC.export_mesh(truth, tmp_path / f"m.{ext}")
         back = trimesh.load(p, force="mesh")
         assert len(back.faces) == len(truth.faces)
+    assert not list(tmp_path.glob("*.tmp"))  # written through a temporary file, moved into place
     p = RC.export_points(cloud.points, tmp_path / "c.ply", normals=cloud.normals)
     import open3d as o3d
 
