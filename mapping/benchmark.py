@@ -37,6 +37,19 @@ HEADLINE = ("fscore/5", "fscore/10", "fscore/20", "chamfer_l1_mm", "accuracy_mm"
             "progress_m")
 """Headline metrics of ``metrics.json`` ('/' descends into nested dicts)."""
 HIGHER_IS_BETTER = ("fscore", "precision", "recall", "f1", "path_length", "progress")
+VALIDATION_SEEDS = range(0, 10)
+"""World seeds that have served as a gate: candidates that passed on the development crawls were run
+there and kept or dropped by that run, so their figures are validation figures (optimistic by that
+selection).  Gate new candidates here or on the development crawls (``bench/dev_crawls.py``), never
+on the test seeds."""
+USED_TEST_SEEDS = range(10, 20)
+"""World seeds reported as test figures and never used for a choice (10-14 at 250 s, fourteenth
+session; 15-19 at 500 s, eighteenth session).  A new test set takes fresh seeds (20 and up)."""
+
+
+def seed_role(seed: int) -> str:
+    """``"validation"`` (:data:`VALIDATION_SEEDS`), ``"test"`` (:data:`USED_TEST_SEEDS`) or ``"fresh"``."""
+    return "validation" if seed in VALIDATION_SEEDS else "test" if seed in USED_TEST_SEEDS else "fresh"
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -275,7 +288,12 @@ def benchmark(config: BenchmarkConfig, out, workers: int = 1, backend: str = "lo
             if "skipped" not in results[(w, s)]]
     if not runs:
         raise ExploreError(f"benchmark: no run could start ({skipped[0]['reason']})")
-    doc = {"config": dataclasses.asdict(config), **aggregate(runs), "skipped": skipped,
+    roles = sorted({seed_role(s) for s in config.seeds})
+    if "validation" in roles:
+        log.warning("benchmark: seeds %s are validation worlds (mapping.benchmark.VALIDATION_SEEDS): report "
+                    "test figures from other seeds", ",".join(str(s) for s in config.seeds if seed_role(s) == "validation"))
+    doc = {"config": dataclasses.asdict(config), "seed_roles": {str(s): seed_role(s) for s in config.seeds},
+           **aggregate(runs), "skipped": skipped,
            "runs": [{k: r[k] for k in ("world", "seed", "dir")} | {"headline": {k: v for k, v in _flatten(r["metrics"]).items()
                                                                               if k in HEADLINE}} for r in runs]}
     write_json_atomic(out / "benchmark.json", doc)
@@ -294,6 +312,11 @@ def write_benchmark_report(path, doc: dict) -> Path:
              "</style></head><body><h1>Mapping benchmark</h1>",
              f"<p>worlds {esc(', '.join(doc['config']['worlds']))}; seeds {esc(', '.join(map(str, doc['config']['seeds'])))}; "
              f"mode {esc(str(doc['config']['mode']))}. Cells: mean &plusmn; sd (median [95 % bootstrap interval]; worst).</p>"]
+    roles = doc.get("seed_roles") or {}
+    if roles:
+        by = {r: [s for s, v in roles.items() if v == r] for r in ("validation", "test", "fresh")}
+        parts.append("<p>Seed roles (mapping.benchmark.seed_role): " + "; ".join(
+            f"{r} {esc(', '.join(v))}" for r, v in by.items() if v) + ".</p>")
     blocks = {**{f"world {w}": b for w, b in doc["worlds"].items()}, "overall": doc["overall"]}
     keys = list(dict.fromkeys(k for b in blocks.values() for k in b))
     parts.append("<table><tr><th>metric</th>" + "".join(f"<th>{esc(n)}</th>" for n in blocks) + "</tr>")
@@ -317,4 +340,5 @@ def write_benchmark_report(path, doc: dict) -> Path:
     return Path(path)
 
 
-__all__ = ["BenchmarkConfig", "benchmark", "aggregate", "summarise", "parse_seeds", "write_benchmark_report"]
+__all__ = ["BenchmarkConfig", "benchmark", "aggregate", "summarise", "parse_seeds", "write_benchmark_report",
+           "seed_role", "VALIDATION_SEEDS", "USED_TEST_SEEDS"]

@@ -144,6 +144,7 @@ def test_tiny_benchmark_aggregates_and_resumes(tmp_path, tiny_model, capsys):
     assert f["median_ci95"][0] <= f["median"] <= f["median_ci95"][1]
     assert doc["worlds"]["pipe"]["drift_pct"]["worst"] >= doc["worlds"]["pipe"]["drift_pct"]["median"]
     assert any(k.startswith("attribution/") for k in doc["overall"])
+    assert doc["seed_roles"] == {"0": "validation", "1": "validation"}  # seeds 0-9 have served as a gate
     for row in ("smoother", "smoother_imu", "smoother_imu_gyro", "smoother_imu_motion", "smoother_motion",
                 "smoother_imu_map", "smoother_imu_map_tilt"):
         for shapes in ("true", "estimated"):  # the benchmark scores the full ablation
@@ -244,3 +245,10 @@ def test_explore_without_a_safe_start_fails_in_one_line(tmp_path, tiny_model, mo
                          str(tmp_path / "e"), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip()
     assert err == "mapping explore: error: no safe start in world 'cave' seed 8: 21 candidate(s) tried"
+
+
+def test_seed_roles_keep_the_test_worlds_apart():
+    from mapping.benchmark import seed_role
+
+    assert [seed_role(s) for s in (0, 9, 10, 19, 20, 137)] == ["validation", "validation", "test", "test", "fresh",
+                                                               "fresh"]
