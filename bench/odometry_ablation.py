@@ -5,7 +5,7 @@ options) into ``OUT/runs/<name>``; ``OUT/ablation.json`` holds per world and ove
 median and worst of the headline metrics and of every attribution row (the odometry variants:
 valves / settle / settle + IMU, on true and recognised shapes, and the contact-detection scores).
 
-    .venv/bin/python bench/odometry_ablation.py BENCH OUT [--grip settle] [--sensors all] [--ablation full|light]
+    .venv/bin/python bench/odometry_ablation.py BENCH OUT [--grip settle] [--sensors all] [--ablation full|light|ROW,ROW]
         [--shape-gain K]   # K: SmootherConfig.shape_gain for the recognised shapes (a study option; default 1, off)
 """
 
@@ -26,8 +26,9 @@ def main(argv=None) -> dict:
     ap.add_argument("out", type=Path)
     ap.add_argument("--grip", default="learned")
     ap.add_argument("--sensors", default="all")
-    ap.add_argument("--ablation", default="full", choices=("full", "light"),
-                    help="attribution rows: full (every odometry variant) or light (mapping explore's)")
+    ap.add_argument("--ablation", default="full",
+                    help="attribution rows: full (every odometry variant), light (mapping explore's) or a "
+                         "comma-separated list of rows (mapping.explore.ODOMETRY_VARIANTS)")
     ap.add_argument("--shape-gain", type=float, default=1.0,
                     help="gain on the recognised shapes' fast changes (mapping.smoother.deattenuate; default 1: off)")
     a = ap.parse_args(argv)

@@ -91,7 +91,7 @@ class ExploreConfig:
     ablation: str = "light"
 
     def __post_init__(self):
-        _check_choice("ablation", self.ablation, ABLATIONS)
+        ablation_variants(self.ablation)
         if self.world not in EXPLORE_WORLDS:
             raise ExploreError(f"unknown world {self.world!r}; choose from {', '.join(EXPLORE_WORLDS)}")
         if self.mode not in MODES:
@@ -136,7 +136,40 @@ SENSOR_SETS = ("all", "touch")
 ABLATIONS = ("light", "full")
 """How many odometry variants a run scores in ``metrics.json["attribution"]`` (``full``: all; ``light``:
 today's chaining and the smoother with the IMU, without and with map factors, on true and recognised shapes; the
-headline is always scored)."""
+headline is always scored).  A comma-separated list of :data:`ODOMETRY_VARIANTS` names selects those rows
+only (e.g. ``_smoother,_smoother_motion``; ``valves`` is the old chaining)."""
+# the ablation: today's chaining (valve grip, no IMU), contact-gated chaining (+ accelerometer tilt),
+# then the smoother with the learned pad model (+ the preintegrated IMU chain, + gyro yaw with bias
+# states, + learned motion, + follow-the-leader map factors; the headline with the tilt factor
+# instead of the chain, as before 2026-12-17); true contact as oracle (full ablation only)
+ODOMETRY_VARIANTS = {"": ("chain", "valves", False), "_settle": ("chain", "settle", False),
+                     "_settle_imu": ("chain", "settle", True), "_learned": ("chain", "learned", False),
+                     "_learned_imu": ("chain", "learned", True), "_smoother": ("smoother", "learned", False),
+                     "_smoother_imu": ("smoother", "learned", True),
+                     "_smoother_imu_gyro": ("smoother_gyro", "learned", True),
+                     "_smoother_imu_motion": ("smoother_motion", "learned", True),
+                     "_smoother_motion": ("smoother_motion", "learned", False),  # touch only + learned motion
+                     "_smoother_map": ("smoother_map", "learned", False),
+                     "_smoother_imu_map": ("smoother_map", "learned", True),
+                     "_smoother_imu_map_tilt": ("smoother_map_tilt", "learned", True)}
+"""Odometry rows of the ablation: suffix of ``odometry_{true,estimated}_shapes`` -> (kind, grip, IMU)."""
+LIGHT_VARIANTS = ("", "_smoother_imu", "_smoother_imu_map")
+
+
+def ablation_variants(ablation: str) -> dict:
+    """The :data:`ODOMETRY_VARIANTS` an ``ablation`` setting scores (:class:`ExploreError` if unknown)."""
+    if ablation == "full":
+        return dict(ODOMETRY_VARIANTS)
+    if ablation == "light":
+        return {k: ODOMETRY_VARIANTS[k] for k in LIGHT_VARIANTS}
+    names = [n.strip() for n in str(ablation).split(",") if n.strip()]
+    names = ["" if n in ("valves", "_valves") else n if n.startswith("_") else "_" + n for n in names]
+    bad = [n for n in names if n not in ODOMETRY_VARIANTS]
+    if not names or bad:
+        known = ", ".join(["light", "full", "valves"] + [k for k in ODOMETRY_VARIANTS if k])
+        raise ExploreError(f"ablation must be light, full or a comma-separated list of rows ({known}), "
+                           f"got {ablation!r}")
+    return {n: ODOMETRY_VARIANTS[n] for n in dict.fromkeys(names)}
 
 """The robot's sensors a run may use: ``all`` (threads, valves, IMU) or ``touch`` (threads and valves)."""
 
@@ -152,7 +185,7 @@ EXPLORE_HELP = {
     "mode": "estimated or oracle", "model": "recogniser run or model folder (default: the shipped MLP, recog/default_mlp)",
     "period": "gait ΔT, s", "delay": "gait Δt, s", "rate": "sensor rate, Hz", "sensor": "clean, default or harsh",
     "video": "write explore.mp4",
-    "ablation": "attribution rows: light (oracle, true nodes, old chaining, smoother + IMU, + map factors) or full (every odometry variant)", "odometry": "odometry: smoother (factor graph), or chaining: lsq, longest or nearest (mapping.odometry.ANCHORS)",
+    "ablation": "attribution rows: light (oracle, true nodes, old chaining, smoother + IMU, + map factors), full (every odometry variant) or a comma-separated list of rows (e.g. _smoother,_smoother_motion)", "odometry": "odometry: smoother (factor graph), or chaining: lsq, longest or nearest (mapping.odometry.ANCHORS)",
     "grip": "grip source: valves, settle (detector) or learned (the shipped learned detector of the sensor set)",
     "sensors": "all (threads, valves, IMU) or touch (threads and valves)",
 }
@@ -368,7 +401,7 @@ def run(data, out, episodes=None, mode: str = "estimated", model: str | None = N
 
     _check_choice("grip", grip, GRIPS)
     _check_choice("sensors", sensors, SENSOR_SETS)
-    _check_choice("ablation", ablation, ABLATIONS)
+    ablation_variants(ablation)
     from mapping import smoother as SM
 
     try:  # the smoother's own check, before any work
@@ -530,21 +563,7 @@ def run_episode(data, index: int, out, *, mode: str = "estimated", recognizer=No
     nodes_cloud = surface(rec["nodes"])
     tn_run, _, _, _ = score("true nodes", nodes_cloud, traj_true)
     results["true_nodes"] = tn_run["metrics"]
-    # the ablation: today's chaining (valve grip, no IMU), contact-gated chaining (+ accelerometer tilt),
-    # then the smoother with the learned pad model (+ the preintegrated IMU chain, + gyro yaw with bias
-    # states, + learned motion, + follow-the-leader map factors; the headline with the tilt factor
-    # instead of the chain, as before 2026-12-17); true contact as oracle
-    variants = {"": ("chain", "valves", False), "_settle": ("chain", "settle", False),
-                "_settle_imu": ("chain", "settle", True), "_learned": ("chain", "learned", False),
-                "_learned_imu": ("chain", "learned", True), "_smoother": ("smoother", "learned", False),
-                "_smoother_imu": ("smoother", "learned", True), "_smoother_imu_gyro": ("smoother_gyro", "learned", True),
-                "_smoother_imu_motion": ("smoother_motion", "learned", True),
-                "_smoother_motion": ("smoother_motion", "learned", False),  # touch only + learned motion
-                "_smoother_map": ("smoother_map", "learned", False),
-                "_smoother_imu_map": ("smoother_map", "learned", True),
-                "_smoother_imu_map_tilt": ("smoother_map_tilt", "learned", True)}
-    if ablation == "light":
-        variants = {k: v for k, v in variants.items() if k in ("", "_smoother_imu", "_smoother_imu_map")}
+    variants = ablation_variants(ablation)
 
     def odometry_variant(which, shapes, kind, g, imu):
         if kind == "chain":
@@ -758,5 +777,5 @@ def load_run(directory) -> dict:
             "attribution": metrics.get("attribution") if isinstance(metrics.get("attribution"), dict) else None}
 
 
-__all__ = ["ExploreConfig", "load_run", "ExploreError", "explore", "run", "run_episode", "record_crawl", "save_episode",
+__all__ = ["ExploreConfig", "ODOMETRY_VARIANTS", "ablation_variants", "load_run", "ExploreError", "explore", "run", "run_episode", "record_crawl", "save_episode",
            "load_episode", "load_recognizer", "EXPLORE_WORLDS", "MODES", "EPISODE_DIR"]

@@ -252,3 +252,13 @@ def test_seed_roles_keep_the_test_worlds_apart():
 
     assert [seed_role(s) for s in (0, 9, 10, 19, 20, 137)] == ["validation", "validation", "test", "test", "fresh",
                                                                "fresh"]
+
+
+def test_ablation_rows_can_be_chosen_by_name():
+    from mapping.explore import ODOMETRY_VARIANTS, ExploreError, ablation_variants
+
+    assert list(ablation_variants("light")) == ["", "_smoother_imu", "_smoother_imu_map"]
+    assert ablation_variants("full") == ODOMETRY_VARIANTS
+    assert list(ablation_variants("valves, smoother_motion,_smoother")) == ["", "_smoother_motion", "_smoother"]
+    with pytest.raises(ExploreError, match="ablation must be light, full or a comma-separated list"):
+        ablation_variants("_smoother,moonwalk")
