@@ -1,4 +1,4 @@
-"""Robust factor-graph smoother of the unit poses (GTSAM iSAM2, streaming).
+"""Robust factor-graph smoother of the unit poses (GTSAM iSAM2; streams, except the map factors' second pass).
 
 The chain odometry of :mod:`mapping.odometry` holds anchored units still, and that is wrong on
 this robot: a gripping unit pitches ~5 deg and slides 2-3 mm per grip (``../shared/notes/
@@ -32,7 +32,10 @@ of information is a factor with its own uncertainty, so slip is down-weighted, n
 
 The graph is solved incrementally with iSAM2 as keyframes stream in (one update every
 ``update_every_s`` of data), in segments of ``segment_s`` that hand their shared variables on with
-their marginal covariance (:class:`_SegmentedISAM2`); the result is the smoothed estimate at the end.  Poses between
+their marginal covariance (:class:`_SegmentedISAM2`); the result is the smoothed estimate at the end.
+With ``map_factors`` (the headline) the follow-the-leader links are found on that first estimate and
+the whole crawl is smoothed a second time with them: an offline pass, not a streaming one (a robot
+running it live would associate against the map as it grows).  Poses between
 keyframes follow the shapes, placed by a fit that holds the anchored pads (:func:`_interpolate`).  Poses map unit frame -> world: ``x = R x_unit + t``.
 """
 

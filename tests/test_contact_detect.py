@@ -58,8 +58,14 @@ def test_shipped_learned_detector_loads_safely_and_beats_the_valves(crawl, tmp_p
         load_default_detector("imu")
 
 
-def test_each_sensor_sets_pad_models_were_trained_on_its_detector():
-    """The pad models learn the motion of the intervals one detector calls anchored: the pair ships together."""
+def test_pad_models_record_the_detector_they_were_trained_on():
+    """The pad models learn the motion of the intervals one detector calls anchored.
+
+    The touch-only pad models were trained on the shipped touch detector.  The ``all`` set was
+    trained on the older two-pad detector and runs beside the IMU detector as measured (retrained on
+    its grips it failed the check on the validation worlds; ``mapping.contact_detect``): its members
+    say so, and that is pinned here so the pairing cannot change unnoticed.
+    """
     import json
 
     from mapping.contact_detect import DEFAULT_DETECTOR_DIRS, load_default_detector
@@ -69,6 +75,10 @@ def test_each_sensor_sets_pad_models_were_trained_on_its_detector():
     for name in ("pad_touch", "pad_touch_recognised"):
         extra = json.loads((MODEL_ROOT / name / "config.json").read_text())["extra"]
         assert (root / extra["detector"]).resolve() == DEFAULT_DETECTOR_DIRS["touch"]
+    members = sorted((MODEL_ROOT / "pad_all" / "members").glob("*/config.json"))
+    assert members
+    for path in members:
+        assert "two-pad detector" in json.loads(path.read_text())["extra"]["detector"], path
     assert DEFAULT_DETECTOR_DIRS["touch"] != DEFAULT_DETECTOR_DIRS["all"]
     # the touch-only stack never reads the IMU; the all one does
     assert not load_default_detector("touch").imu and load_default_detector("all").imu

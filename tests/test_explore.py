@@ -96,6 +96,30 @@ def test_explore_equals_run_on_its_saved_episode(tmp_path, tiny_model):
     assert {"learned", "learned_touch"} <= set(c["attribution"]["contact_detection"]) and c["sensors"] == "touch"
     for k in ("odometry_estimated_shapes_smoother_imu", "odometry_true_shapes_smoother_imu_map"):
         assert c["attribution"][k] == a["attribution"][k], k
+    # touch only reads no IMU: scrambling the recorded IMU leaves its headline exactly as it was
+    import shutil
+
+    import h5py
+
+    from simdata.dataset import load_info, write_info
+    from simdata.io import sha256
+
+    scrambled = tmp_path / "scrambled"
+    shutil.copytree(out / "episode", scrambled)
+    info = load_info(scrambled)
+    rng = np.random.default_rng(0)
+    for e in info["episodes"]:
+        with h5py.File(scrambled / e["file"], "a") as h5:
+            for name in ("imu/gyro", "imu/accel"):
+                h5[name][...] = rng.normal(0.0, 5.0, h5[name].shape).astype(h5[name].dtype)
+        e["sha256"] = sha256(scrambled / e["file"])
+    write_info(scrambled, info)
+    blind = tmp_path / "blind"
+    assert mapping_main(["run", "--data", str(scrambled), "--out", str(blind), "--sensors", "touch", *args]) == 0
+    d = json.loads((blind / "metrics.json").read_text())
+    for k in ("drift_pct", "chamfer_l1_mm", "fscore"):
+        assert d[k] == c[k], k
+    assert d["attribution"]["odometry_estimated_shapes_smoother_imu"] != c["attribution"]["odometry_estimated_shapes_smoother_imu"]
 
 
 def test_run_and_report_fail_in_one_line_on_corrupt_files(tmp_path, tiny_model, capsys):

@@ -340,6 +340,13 @@ def test_learned_models_run_in_the_streaming_smoother_on_a_real_crawl(crawl):
     assert ate["smoother"] < ate["chain"]
     with pytest.raises(ValueError, match="motion must be"):
         SM.smooth(shapes, p, R[0], t[0], 50.0, motion=(motion[0][:-1], motion[1][:-1]))
+    # causal, as a streaming loop needs: an interval's prediction uses no later frame
+    k = len(idx) // 2
+    cut = idx[k] + 1
+    early = MO.load_motion(sensors="all", target="pad").predict(c["thread/reading"][:cut], c["valves"][:cut], idx[:k + 1],
+                                                              imu[0][:cut], imu[1][:cut])
+    np.testing.assert_allclose(early[0], pads[0][:k], atol=1e-6)
+    np.testing.assert_allclose(early[1], pads[1][:k], atol=1e-6)
 
 
 def _random_signals(seed, T=120, U=5):
