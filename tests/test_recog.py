@@ -452,8 +452,15 @@ def test_shipped_model_stays_on_target_through_a_bend():
     p95 under 4 mm (default sensor), with a calibrated uncertainty."""
     import recog
 
+    from simdata import worlds as W
+
     arrays, attrs, p = _bend_crawl(seed=4242)
     assert attrs["episode"]["start_s"] >= p["lead_in"] - 0.4  # the robot (~0.45 m) reaches into the bend
+    world = W.world_from_dict(attrs["world"])
+    front = arrays["nodes/world"].reshape(len(arrays["time"]), -1, 3)
+    s_nodes = world.nearest_centerline(front.reshape(-1, 3)).s.reshape(len(front), -1)
+    in_bend = (s_nodes > p["lead_in"]) & (s_nodes < p["lead_in"] + p["bend_radius"] * np.radians(p["angle_deg"]))
+    assert in_bend.mean() > 0.4, in_bend.mean()  # measured 0.67 of the node-frames in the curved stretch
     net = recog.load_default()
     rec = ShapeRecognizer(net, n_units=5)
     pred, sigma = rec.predict(arrays["thread/reading"], arrays["valves"], return_sigma=True)
