@@ -84,7 +84,11 @@ def _grip_timing_and_slope(readings, valves, rate: float, window: float):
 
 
 def valve_detector(readings: np.ndarray, valves: np.ndarray, rate: float) -> np.ndarray:
-    """The baseline: the valve command itself (Pattern 1 on, Pattern 2 off) as a 0/1 'probability'."""
+    """The baseline: the valve command itself (Pattern 1 on, Pattern 2 off) as a 0/1 'probability'.
+
+    ``valves`` ``(T, U, 2)`` -> ``(T, U) float``; ``readings`` and ``rate`` are taken for the
+    detectors' common signature and not used.
+    """
     return commanded_grip(valves).astype(float)
 
 

@@ -240,36 +240,46 @@ def surface_distances(recon, truth: trimesh.Trimesh, n_samples: int = DEFAULT_N_
 
 
 def accuracy(d_rt: np.ndarray) -> float:
-    """Accuracy: mean distance from the reconstruction's samples to the truth, ``mean d(x -> Y)``, m."""
+    """Accuracy: mean distance from the reconstruction's samples to the truth, ``mean d(x -> Y)``, m.
+
+    ``d_rt`` : ``(n,) float``, each reconstruction sample's distance to the truth, m.
+    """
     d = np.asarray(d_rt, dtype=float)
     return float(d.mean()) if d.size else float("nan")
 
 
 def completeness(d_tr: np.ndarray) -> float:
-    """Completeness: mean distance from the truth's samples to the reconstruction, ``mean d(y -> X)``, m."""
+    """Completeness: mean distance from the truth's samples to the reconstruction, ``mean d(y -> X)``, m.
+
+    ``d_tr`` : ``(m,) float``, each truth sample's distance to the reconstruction, m.
+    """
     d = np.asarray(d_tr, dtype=float)
     return float(d.mean()) if d.size else float("nan")
 
 
 def chamfer_l1(d_rt: np.ndarray, d_tr: np.ndarray) -> float:
-    """Chamfer-L1 = (accuracy + completeness) / 2, m (the mean of the two, not their sum)."""
+    """Chamfer-L1 = (accuracy + completeness) / 2, m (the mean of the two, not their sum);
+    ``d_rt (n,) float`` and ``d_tr (m,) float`` as in :func:`accuracy` and :func:`completeness`."""
     return 0.5 * (accuracy(d_rt) + completeness(d_tr))
 
 
 def precision(d_rt: np.ndarray, tau: float) -> float:
-    """Precision at ``tau``: share of reconstruction samples with ``d(x -> Y) <= tau``."""
+    """Precision at ``tau`` (m): share of reconstruction samples with ``d(x -> Y) <= tau``; ``d_rt (n,) float``, m."""
     d = np.asarray(d_rt, dtype=float)
     return float(np.mean(d <= tau)) if d.size else float("nan")
 
 
 def recall(d_tr: np.ndarray, tau: float) -> float:
-    """Recall at ``tau``: share of truth samples with ``d(y -> X) <= tau``."""
+    """Recall at ``tau`` (m): share of truth samples with ``d(y -> X) <= tau``; ``d_tr (m,) float``, m."""
     d = np.asarray(d_tr, dtype=float)
     return float(np.mean(d <= tau)) if d.size else float("nan")
 
 
 def f_score(d_rt: np.ndarray, d_tr: np.ndarray, tau: float) -> float:
-    """F-score at ``tau`` (Tanks and Temples, ``<=``): ``2 P R / (P + R)``, 0 when ``P = R = 0``; a fraction."""
+    """F-score at ``tau`` (Tanks and Temples, ``<=``): ``2 P R / (P + R)``, 0 when ``P = R = 0``; a fraction.
+
+    ``d_rt (n,) float`` and ``d_tr (m,) float``: the two directions' distances, m.
+    """
     p, r = precision(d_rt, tau), recall(d_tr, tau)
     if not (np.isfinite(p) and np.isfinite(r)):
         return float("nan")
@@ -277,7 +287,7 @@ def f_score(d_rt: np.ndarray, d_tr: np.ndarray, tau: float) -> float:
 
 
 def percentile_distance(d_rt: np.ndarray, d_tr: np.ndarray, q: float = 95.0) -> float:
-    """Robust Hausdorff ("HD95" for ``q = 95``): ``max(P_q(d_rt), P_q(d_tr))``, m."""
+    """Robust Hausdorff ("HD95" for ``q = 95``): ``max(P_q(d_rt), P_q(d_tr))``, m; ``d_rt (n,)``, ``d_tr (m,) float``."""
     d_rt, d_tr = np.asarray(d_rt, dtype=float), np.asarray(d_tr, dtype=float)
     if not (d_rt.size and d_tr.size):
         return float("nan")
@@ -595,13 +605,19 @@ def align_trajectory(est: np.ndarray, true: np.ndarray, mode: str = "start",
 
 def ate(est: np.ndarray, true: np.ndarray, mode: str = "start", align_distance: float = DEFAULT_ALIGN_DISTANCE
         ) -> float:
-    """Absolute trajectory error: RMSE of ``|p^_i - p_i|`` after :func:`align_trajectory` ``(mode)``, m."""
+    """Absolute trajectory error: RMSE of ``|p^_i - p_i|`` after :func:`align_trajectory` ``(mode)``, m.
+
+    ``est``, ``true`` : ``(T, 3) float``, estimated and true positions at the same times, m.
+    """
     aligned, _, _ = align_trajectory(est, true, mode, align_distance)
     return float(np.sqrt(np.mean(np.sum((aligned - true) ** 2, axis=1))))
 
 
 def drift_percent(est: np.ndarray, true: np.ndarray, align_distance: float = DEFAULT_ALIGN_DISTANCE) -> float:
-    """Drift: final-position error after start alignment over the true path length, in percent."""
+    """Drift: final-position error after start alignment over the true path length, in percent.
+
+    ``est``, ``true`` : ``(T, 3) float``, estimated and true positions at the same times, m.
+    """
     aligned, _, _ = align_trajectory(est, true, "start", align_distance)
     length = float(path_length(true)[-1])
     if not length > 0:
@@ -614,7 +630,8 @@ def rpe_percent(est: np.ndarray, true: np.ndarray, delta: float = 1.0) -> float:
 
     For every pose ``i`` with a pose ``j`` (the first) at least ``delta`` of true travel later:
     ``e_i = |(p^_j - p^_i) - (p_j - p_i)|``; result ``100 RMSE(e) / delta``.  Invariant to a
-    translation of the estimate, not to its rotation (positions only).
+    translation of the estimate, not to its rotation (positions only).  ``est``, ``true``:
+    ``(T, 3) float``, m.
     """
     est = np.asarray(est, dtype=float)
     true = np.asarray(true, dtype=float)

@@ -122,7 +122,11 @@ def windows(feat: np.ndarray, idx: np.ndarray, every: int) -> np.ndarray:
 
 
 def targets(R: np.ndarray, t: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """True per-unit motion over each keyframe interval, ``(K - 1, U, 6)``: Pose3 tangent of ``X_a^-1 X_b``."""
+    """True per-unit motion over each keyframe interval, ``(K - 1, U, 6)``: Pose3 tangent of ``X_a^-1 X_b``.
+
+    ``R`` ``(T, U, 3, 3) float`` and ``t`` ``(T, U, 3) float``, m: the units' poses per frame;
+    ``idx`` ``(K,) int``: the keyframes' frame indices.
+    """
     import gtsam
 
     Ra, Rb, ta, tb = R[idx[:-1]], R[idx[1:]], t[idx[:-1]], t[idx[1:]]
@@ -332,7 +336,11 @@ def predict_pads(readings, valves, idx, gyro=None, accel=None, sensors: str = "a
 
 
 def pad_residuals(shapes: np.ndarray, R: np.ndarray, t: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """True motion of each unit beyond its pad-node fit, ``(K - 1, U, 6)`` Pose3 tangent of ``Zpad^-1 Z``."""
+    """True motion of each unit beyond its pad-node fit, ``(K - 1, U, 6)`` Pose3 tangent of ``Zpad^-1 Z``.
+
+    ``shapes`` ``(T, U, 12, 3) float`` (unit frames, m), ``R`` ``(T, U, 3, 3)``, ``t`` ``(T, U, 3)`` and
+    ``idx`` ``(K,) int`` as in :func:`targets`.
+    """
     import gtsam
 
     from .smoother import WAIST_NODES, relative_poses

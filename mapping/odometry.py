@@ -342,7 +342,8 @@ def local_chain(shapes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Poses of every unit with unit 0 at the identity, for all steps at once: ``(T, U, 3, 3)``, ``(T, U, 3)``.
 
     Unit k+1 is the rigid fit of its bottom-triangle shape nodes onto unit k's top nodes (exact
-    for consistent shapes), as in :func:`chain_poses`, batched over time.
+    for consistent shapes), as in :func:`chain_poses`, batched over time.  ``shapes``: ``(T, U, 12, 3)
+    float``, each unit's nodes in its own frame, m.
     """
     T, U = shapes.shape[:2]
     R = np.zeros((T, U, 3, 3))

@@ -290,6 +290,7 @@ def readings_at_level(split: SplitData, level: "str | SensorModel", rate: float,
 
     ``level`` is a name of :data:`simdata.sensors.SENSOR_LEVELS` or a :class:`SensorModel` of
     one's own (e.g. one effect at a time); the draws depend on ``seed``, the episode and the name.
+    Returns ``(N, U, 24) float``, the split's frames in order, m.
     """
     if split.lengths is None:
         raise ValueError("the split was loaded without thread/length")

@@ -163,7 +163,10 @@ def lr_at(step: int, config: TrainConfig) -> float:
 
 # ==================================================================================== loss, eval
 def shape_loss(model: ShapeModel, pred: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
-    """Mean squared node-coordinate error: normalised by the training std, or in mm^2."""
+    """Mean squared node-coordinate error: normalised by the training std, or in mm^2 (``kind == "mm"``).
+
+    ``pred``, ``target`` : ``(..., 12, 3)`` tensors of node positions in the unit frames, m.
+    """
     if kind == "mm":
         return ((pred - target) * 1e3).pow(2).mean()
     return model.normalised_mse(pred, target)
