@@ -391,6 +391,23 @@ def test_corrupt_or_mismatched_checkpoint_fails_clearly(tiny, tmp_path, capsys):
     assert err.startswith("recog-eval: error:") and "model.safetensors" in err and len(err.splitlines()) == 1
 
 
+def test_a_damaged_newest_checkpoint_names_the_intact_one(tiny, tmp_path, capsys):
+    run = tmp_path / "run"
+    args = ["--data", str(tiny), "--out", str(run), "--window", "10", "--stride", "5", "--burn-in", "2",
+            "--batch-size", "4", "--hidden", "16", "--threads", "1", "--eval-interval", "5", "--no-progress"]
+    assert train_main(args + ["--max-steps", "15", "--stop-after", "10"]) == 0
+    assert ckpt.list_checkpoints(run) == [5, 10]
+    capsys.readouterr()
+    t10, j10 = ckpt.checkpoint_paths(run, 10)
+    t10.write_bytes(t10.read_bytes()[:-7])  # a damaged file: refused, not silently replaced by step 5
+    assert train_main(args + ["--max-steps", "15", "--resume"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "step 5's checkpoint is intact" in err and t10.name in err and len(err.splitlines()) == 1, err
+    for path in (t10, j10):
+        path.rename(tmp_path / path.name)
+    assert train_main(args + ["--max-steps", "15", "--resume"]) == 0  # as the message says
+
+
 # ---------------------------------------------------------------------------------------- evaluation
 REQUIRED = ("mean_mm", "median_mm", "p95_mm")
 

@@ -447,6 +447,22 @@ def write_checkpoint(run: pathlib.Path, model: ShapeModel, opt, sampler: WindowS
     ckpt.save_checkpoint(run, st.step, tensors, meta)
 
 
+def _older_intact(run: pathlib.Path) -> str:
+    """Where the newest checkpoint is unreadable: a hint naming an older one that reads, else ''.
+
+    Not a silent fallback: a damaged file is worth a look before training goes on from an older step.
+    """
+    steps = ckpt.list_checkpoints(run)
+    for step in reversed(steps[:-1]):
+        try:
+            ckpt.load_checkpoint(run, step)
+        except ckpt.CheckpointError:
+            continue
+        names = " and ".join(p.name for p in ckpt.checkpoint_paths(run, steps[-1]))
+        return f"; step {step}'s checkpoint is intact: move {names} away to resume from it"
+    return ""
+
+
 def restore_checkpoint(run: pathlib.Path, model: ShapeModel, opt, sampler: WindowSampler, config: TrainConfig,
                        fingerprint: str, dist: Dist) -> LoopState:
     """Load the newest checkpoint of ``run`` into model, optimiser, sampler and RNGs.
@@ -456,7 +472,10 @@ def restore_checkpoint(run: pathlib.Path, model: ShapeModel, opt, sampler: Windo
     CheckpointError
         Corrupt files, or a checkpoint of another config, dataset or model.
     """
-    tensors, meta = ckpt.load_checkpoint(run)
+    try:
+        tensors, meta = ckpt.load_checkpoint(run)
+    except ckpt.CheckpointError as exc:
+        raise ckpt.CheckpointError(f"{exc}{_older_intact(run)}") from None
     where = run / ckpt.CKPT_DIR / f"ckpt_{meta['step']:07d}.json"
     try:
         saved = TrainConfig.from_dict(meta["config"], where=str(where))
