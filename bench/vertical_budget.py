@@ -87,20 +87,11 @@ def gait(diameter: float, period: float, delay: float, duration: float, variants
         lost_release = float(-np.minimum(step[release], 0).sum())
         lost_other = float(-np.minimum(step[~release], 0).sum())
         # commanded grips that never pressed the wall (a unit hanging on its neighbours)
-        missed = total = 0
-        for u in range(g.shape[1]):
-            k = 0
-            while k < len(g):
-                if g[k, u] and (k == 0 or not g[k - 1, u]):
-                    e = k
-                    while e < len(g) and g[e, u]:
-                        e += 1
-                    if e - k >= 8:  # a whole grip (>= 0.8 s) seen
-                        total += 1
-                        missed += int(not c[k:e, u].any())
-                    k = e
-                else:
-                    k += 1
+        edges = np.diff(np.pad(g, ((1, 1), (0, 0))).astype(int), axis=0)  # +1 where a grip starts, -1 after it ends
+        grips = [(u, a, b) for u in range(g.shape[1])
+                 for a, b in zip(np.flatnonzero(edges[:, u] == 1), np.flatnonzero(edges[:, u] == -1))
+                 if b - a >= 8]  # whole grips (>= 0.8 s) only
+        total, missed = len(grips), sum(not c[a:b, u].any() for u, a, b in grips)
         print(f"{name:24s} progress {p[-1]:7.1f} mm (max {p.max():6.1f}, worst back-slide {back:6.1f}); "
               f"summed wall N mean {np.mean(n):5.2f} min {np.min(n):5.2f} N; most on one unit {peak:5.1f} N; "
               f"height lost within 0.5 s of a release {lost_release:6.1f} mm, elsewhere {lost_other:6.1f} mm; "

@@ -288,10 +288,10 @@ def benchmark(config: BenchmarkConfig, out, workers: int = 1, backend: str = "lo
             if "skipped" not in results[(w, s)]]
     if not runs:
         raise ExploreError(f"benchmark: no run could start ({skipped[0]['reason']})")
-    roles = sorted({seed_role(s) for s in config.seeds})
-    if "validation" in roles:
+    validation = [str(s) for s in config.seeds if seed_role(s) == "validation"]
+    if validation:
         log.warning("benchmark: seeds %s are validation worlds (mapping.benchmark.VALIDATION_SEEDS): report "
-                    "test figures from other seeds", ",".join(str(s) for s in config.seeds if seed_role(s) == "validation"))
+                    "test figures from other seeds", ",".join(validation))
     doc = {"config": dataclasses.asdict(config), "seed_roles": {str(s): seed_role(s) for s in config.seeds},
            **aggregate(runs), "skipped": skipped,
            "runs": [{k: r[k] for k in ("world", "seed", "dir")} | {"headline": {k: v for k, v in _flatten(r["metrics"]).items()

@@ -118,9 +118,10 @@ class ExploreConfig:
         from simdata.sensors import SENSOR_LEVELS
 
         _check_choice("sensor", self.sensor, tuple(SENSOR_LEVELS))
+        robot = RobotConfig()
         try:  # checked here, before ``explore`` writes anything into its folder
-            check_rate(self.rate, RobotConfig().control_dt)
-            TravellingWave(RobotConfig().n_units, self.period, self.delay)
+            check_rate(self.rate, robot.control_dt)
+            TravellingWave(robot.n_units, self.period, self.delay)
         except ValueError as exc:
             raise ExploreError(str(exc)) from None
 
@@ -133,11 +134,6 @@ class ExploreConfig:
 
 
 SENSOR_SETS = ("all", "touch")
-ABLATIONS = ("light", "full")
-"""How many odometry variants a run scores in ``metrics.json["attribution"]`` (``full``: all; ``light``:
-today's chaining and the smoother with the IMU, without and with map factors, on true and recognised shapes; the
-headline is always scored).  A comma-separated list of :data:`ODOMETRY_VARIANTS` names selects those rows
-only (e.g. ``_smoother,_smoother_motion``; ``valves`` is the old chaining)."""
 # the ablation: today's chaining (valve grip, no IMU), contact-gated chaining (+ accelerometer tilt),
 # then the smoother with the learned pad model (+ the preintegrated IMU chain, + gyro yaw with bias
 # states, + learned motion, + follow-the-leader map factors; the headline with the tilt factor
@@ -157,7 +153,13 @@ LIGHT_VARIANTS = ("", "_smoother_imu", "_smoother_imu_map")
 
 
 def ablation_variants(ablation: str) -> dict:
-    """The :data:`ODOMETRY_VARIANTS` an ``ablation`` setting scores (:class:`ExploreError` if unknown)."""
+    """The :data:`ODOMETRY_VARIANTS` an ``ablation`` setting scores in ``metrics.json["attribution"]``.
+
+    ``full``: all; ``light``: today's chaining and the smoother with the IMU, without and with map
+    factors; or a comma-separated list of row names (e.g. ``_smoother,_smoother_motion``; ``valves``
+    is the old chaining).  Each on true and recognised shapes; the headline is always scored.
+    :class:`ExploreError` for an unknown setting.
+    """
     if ablation == "full":
         return dict(ODOMETRY_VARIANTS)
     if ablation == "light":
